@@ -1,0 +1,55 @@
+"""LeRobotDataset column names and feature schema of a task's graph dataset, and its stored topology.
+
+A converted dataset has, per frame:
+
+- ``observation.state`` (num_robots * 9): joint angles + finger positions, node order;
+- ``observation.environment_state`` (num_objects * 9): object position + 6D rotation;
+- ``observation.graph.node_positions`` (N, 3): world-frame node positions (see :mod:`.scene`);
+- ``observation.graph.node_features`` (N, F): node features (layout in :mod:`.spec`);
+- ``action`` (num_robots * 8): joint velocities / JOINT_VELOCITY_LIMIT in [-1, 1] + gripper command in [-1, 1].
+
+and ``meta/graph_topology.json``, the task's :meth:`TaskGraphSpec.to_dict`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from lerobot_graphdiff.graph.spec import NODE_FEATURE_NAMES, TaskGraphSpec
+
+OBS_STATE = "observation.state"
+OBS_ENV_STATE = "observation.environment_state"
+OBS_NODE_POSITIONS = "observation.graph.node_positions"
+OBS_NODE_FEATURES = "observation.graph.node_features"
+ACTION = "action"
+
+TOPOLOGY_FILE = "meta/graph_topology.json"
+
+
+def dataset_features(spec: TaskGraphSpec) -> dict:
+    """The ``features`` argument of ``LeRobotDataset.create`` for this task."""
+    n = spec.num_nodes
+    return {
+        OBS_STATE: {"dtype": "float32", "shape": (spec.state_dim,), "names": spec.state_names},
+        OBS_ENV_STATE: {"dtype": "float32", "shape": (spec.env_state_dim,), "names": spec.env_state_names},
+        OBS_NODE_POSITIONS: {"dtype": "float32", "shape": (n, 3), "names": ["node", "xyz"]},
+        OBS_NODE_FEATURES: {"dtype": "float32", "shape": (n, len(NODE_FEATURE_NAMES)), "names": ["node", "feature"]},
+        ACTION: {"dtype": "float32", "shape": (spec.action_dim,), "names": spec.action_names},
+    }
+
+
+def write_topology(root: Path, spec: TaskGraphSpec) -> None:
+    path = Path(root) / TOPOLOGY_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(spec.to_dict(), indent=2))
+
+
+def read_topology(root: Path) -> dict:
+    """The topology stored with a converted dataset; a clear error if the dataset was not made by us."""
+    path = Path(root) / TOPOLOGY_FILE
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} not found: this dataset was not written by graphdiff-convert, so it has no graph topology"
+        )
+    return json.loads(path.read_text())

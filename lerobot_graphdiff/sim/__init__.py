@@ -1,0 +1,1 @@
+"""robosuite glue: env construction and the JOINT_VELOCITY controller contract."""
