@@ -74,6 +74,11 @@ class SceneGraphReader:
         self._is_link = np.zeros(n_robot_nodes, dtype=bool)
         self._is_link[(np.arange(n_robot_nodes) % (ARM_JOINTS_PER_ROBOT + FINGERS_PER_ROBOT)) < ARM_JOINTS_PER_ROBOT] = True
 
+    @property
+    def robot_qpos_indices(self) -> np.ndarray:
+        """Indices into ``sim.data.qpos`` of the robot nodes' joints, in node order."""
+        return self._robot_qpos_adr
+
     def robot_qpos(self, sim) -> np.ndarray:
         """(num_robots * 9,) joint angles and finger positions, in node order."""
         return np.asarray(sim.data.qpos)[self._robot_qpos_adr]

@@ -66,6 +66,7 @@ class TaskGraphSpec:
     """
 
     task: str
+    description: str  # the LeRobot task string of the dataset and the env
     robots: tuple[str, ...]
     objects: tuple[ObjectNode, ...]
     env_kwargs: dict = field(default_factory=dict, hash=False, compare=False)
@@ -185,6 +186,7 @@ class TaskGraphSpec:
         return {
             "version": TOPOLOGY_VERSION,
             "task": self.task,
+            "description": self.description,
             "robots": list(self.robots),
             "node_names": list(self.node_names),
             "node_types": self.node_types.tolist(),
@@ -200,10 +202,12 @@ class TaskGraphSpec:
 _SPECS = {
     spec.task: spec
     for spec in (
-        TaskGraphSpec("Lift", ("Panda",), (ObjectNode("cube", "body", "cube_main"),)),
-        TaskGraphSpec("NutAssemblySquare", ("Panda",), (ObjectNode("square_nut", "body", "SquareNut_main"),)),
+        TaskGraphSpec("Lift", "lift the cube", ("Panda",), (ObjectNode("cube", "body", "cube_main"),)),
+        TaskGraphSpec(
+            "NutAssemblySquare", "fit the square nut onto the square peg", ("Panda",), (ObjectNode("square_nut", "body", "SquareNut_main"),)),
         TaskGraphSpec(
             "TwoArmTransport",
+            "move the payload into the target bin and the trash into the trash bin",
             ("Panda", "Panda"),
             (
                 ObjectNode("payload", "body", "payload_root"),

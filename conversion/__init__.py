@@ -1,0 +1,1 @@
+"""Scripted robomimic-layout demonstrations and the robomimic -> LeRobotDataset graph converter."""

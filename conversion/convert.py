@@ -1,0 +1,270 @@
+"""``graphdiff-convert``: robomimic hdf5 -> LeRobotDataset v3 with joint-velocity actions and graph columns.
+
+The dataset is written into a temporary directory beside the output and moved into place only once it is
+complete, so an error or Ctrl-C never leaves a partial dataset behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from conversion.replay import EpisodeArrays, StateReplayer
+from conversion.robomimic_reader import RobomimicFile, RobomimicFormatError
+from lerobot_graphdiff.graph.features import (
+    ACTION,
+    OBS_ENV_STATE,
+    OBS_NODE_FEATURES,
+    OBS_NODE_POSITIONS,
+    OBS_STATE,
+    dataset_features,
+    write_topology,
+)
+from lerobot_graphdiff.sim.joint_velocity import JOINT_VELOCITY_LIMIT
+
+logger = logging.getLogger(__name__)
+
+CONVERSION_INFO_FILE = "meta/graphdiff_conversion.json"
+
+
+@dataclass
+class ConversionReport:
+    """What a conversion did; ``seconds`` covers reading, state replay and dataset writing, not ``verify``."""
+
+    output: str
+    repo_id: str
+    task: str
+    num_episodes: int
+    num_frames: int
+    skipped_demos: dict[str, str] = field(default_factory=dict)
+    seconds: float = 0.0
+    loop_seconds: float = 0.0  # the per-demo loop only: reading, state replay, writing (no sim start-up)
+    clipped_fraction: float = 0.0
+    verify: dict | None = None
+
+    @property
+    def frames_per_second(self) -> float:
+        return self.num_frames / self.loop_seconds if self.loop_seconds > 0 else float("nan")
+
+
+def _episode_buffer(arrays: EpisodeArrays, episode_index: int, fps: float, task: str) -> dict:
+    T = len(arrays.action)
+    return {
+        "size": T,
+        "task": [task] * T,
+        "episode_index": episode_index,
+        "index": None,  # index and task_index are filled in by save_episode
+        "task_index": None,
+        "frame_index": np.arange(T),
+        "timestamp": (np.arange(T) / fps).astype(np.float32),
+        OBS_STATE: arrays.state,
+        OBS_ENV_STATE: arrays.environment_state,
+        OBS_NODE_POSITIONS: arrays.node_positions,
+        OBS_NODE_FEATURES: arrays.node_features,
+        ACTION: arrays.action,
+    }
+
+
+@contextlib.contextmanager
+def _fast_episode_writing(features: dict):
+    """Skip LeRobot's per-row image-embedding pass for datasets that have no image or video columns.
+
+    ``DatasetWriter._save_episode_data`` always runs ``embed_images`` (a non-batched ``datasets.map``),
+    which is a no-op without images but takes ~60 % of the conversion time of a 50-frame episode.
+    """
+    import datasets
+    from lerobot.datasets import dataset_writer
+
+    if any(ft["dtype"] in ("image", "video") for ft in features.values()) or not hasattr(dataset_writer, "embed_images"):
+        yield
+        return
+    original, caching = dataset_writer.embed_images, datasets.is_caching_enabled()
+    dataset_writer.embed_images = lambda dataset: dataset
+    datasets.disable_caching()  # no transform fingerprints (dill hashing) for throw-away episode tables
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = original
+        if caching:
+            datasets.enable_caching()
+
+
+def _prepare_output(output: Path, overwrite: bool) -> None:
+    if output.exists():
+        if not overwrite:
+            raise FileExistsError(f"{output} already exists: pass --overwrite to replace it")
+        if not (output / "meta" / "info.json").is_file() and any(output.iterdir()):
+            raise FileExistsError(f"{output} exists and is not a LeRobotDataset: refusing to delete it")
+
+
+def convert_robomimic_file(
+    input_path: str | Path,
+    output: str | Path,
+    repo_id: str | None = None,
+    filter_key: str | None = None,
+    overwrite: bool = False,
+    skip_bad_demos: bool = False,
+    verify: bool = False,
+    progress: bool = True,
+) -> ConversionReport:
+    """Convert one robomimic file into a LeRobotDataset at ``output`` (one episode per demo).
+
+    Raises :class:`RobomimicFormatError` for bad input. With ``skip_bad_demos`` a demo-level problem (missing
+    ``states``, NaN, zero length, wrong sizes) is logged and the demo skipped; file-level problems always raise.
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    start = time.perf_counter()
+    output = Path(output).resolve()
+    repo_id = repo_id or f"local/{output.name}"
+    _prepare_output(output, overwrite)
+
+    with RobomimicFile(input_path) as source:
+        spec = source.spec
+        names = source.demo_names(filter_key)
+        if not names:
+            raise RobomimicFormatError(source.path, "no demos to convert", key=f"mask/{filter_key}" if filter_key else "data")
+        masks = source.masks_of()
+        replayer = StateReplayer(source)
+        fps = source.control_freq
+
+        output.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{output.name}.partial-", dir=output.parent))
+        try:
+            dataset = LeRobotDataset.create(
+                repo_id,
+                fps=int(round(fps)),
+                features=dataset_features(spec),
+                root=staging / "dataset",
+                robot_type="panda" if spec.num_robots == 1 else "panda_bimanual",
+                use_videos=False,
+            )
+            episodes, skipped, frames, clipped = [], {}, 0, []
+            loop_start = time.perf_counter()
+            with _fast_episode_writing(dataset.features):
+                for name in tqdm(names, desc=f"converting {source.path.name}", unit="demo", disable=not progress):
+                    try:
+                        demo = source.read_demo(name)
+                        arrays = replayer.replay(demo)
+                    except RobomimicFormatError as err:
+                        if not skip_bad_demos:
+                            raise
+                        logger.warning("skipping demo: %s", err)
+                        skipped[name] = str(err)
+                        continue
+                    dataset.save_episode(episode_data=_episode_buffer(arrays, len(episodes), fps, spec.description))
+                    episodes.append(
+                        {
+                            "episode_index": len(episodes),
+                            "demo": name,
+                            "num_frames": demo.num_frames,
+                            "masks": sorted(k for k, v in masks.items() if name in v),
+                        }
+                    )
+                    frames += demo.num_frames
+                    clipped.append(arrays.clipped_fraction * demo.num_frames)
+            if not episodes:
+                raise RobomimicFormatError(source.path, "every demo was skipped: nothing to write")
+            dataset.finalize()
+            loop_seconds = time.perf_counter() - loop_start
+            write_topology(dataset.root, spec)
+            info = {
+                "source": str(source.path),
+                "env_args": source.env_args,
+                "filter_key": filter_key,
+                "control_freq": fps,
+                "joint_velocity_limit": JOINT_VELOCITY_LIMIT,
+                "episodes": episodes,
+                "skipped_demos": skipped,
+            }
+            (dataset.root / CONVERSION_INFO_FILE).write_text(json.dumps(info, indent=2))
+            report = ConversionReport(
+                output=str(output),
+                repo_id=repo_id,
+                task=spec.task,
+                num_episodes=len(episodes),
+                num_frames=frames,
+                skipped_demos=skipped,
+                clipped_fraction=float(sum(clipped) / max(frames, 1)),
+                seconds=time.perf_counter() - start,
+                loop_seconds=loop_seconds,
+            )
+            if verify:
+                from conversion.verify import verify_conversion
+
+                report.verify = verify_conversion(dataset.root, source, replayer, progress=progress).to_dict()
+            if output.exists():
+                shutil.rmtree(output)
+            (staging / "dataset").rename(output)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+    return report
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="graphdiff-convert", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--input", required=True, type=Path, help="robomimic hdf5 file (low_dim layout)")
+    parser.add_argument("--output", required=True, type=Path, help="directory of the new LeRobotDataset")
+    parser.add_argument("--repo-id", default=None, help="dataset repo id (default: local/<output dir name>)")
+    parser.add_argument("--filter-key", default=None, help="convert only the demos of mask/<key> (e.g. train)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output dataset")
+    parser.add_argument(
+        "--skip-bad-demos", action="store_true", help="warn and skip demos with missing/NaN/empty arrays"
+    )
+    parser.add_argument(
+        "--verify", action="store_true", help="replay the converted actions open-loop and report success"
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        report = convert_robomimic_file(
+            args.input,
+            args.output,
+            repo_id=args.repo_id,
+            filter_key=args.filter_key,
+            overwrite=args.overwrite,
+            skip_bad_demos=args.skip_bad_demos,
+            verify=args.verify,
+        )
+    except (RobomimicFormatError, FileExistsError) as err:
+        print(f"graphdiff-convert: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("graphdiff-convert: interrupted, nothing written", file=sys.stderr)
+        return 130
+    print(f"Wrote {report.num_episodes} episodes ({report.num_frames} frames) of {report.task} to {report.output}")
+    print(f"  repo_id: {report.repo_id}")
+    if report.skipped_demos:
+        print(f"  skipped {len(report.skipped_demos)} demos: {', '.join(report.skipped_demos)}")
+    print(f"  joint-velocity labels clipped to +-{JOINT_VELOCITY_LIMIT} rad/s: {100 * report.clipped_fraction:.2f} %")
+    if report.verify:
+        v = report.verify
+        print(
+            f"  verify: {v['num_success']}/{v['num_episodes']} episodes succeed open-loop "
+            f"({100 * v['success_rate']:.1f} %), joint tracking error mean {v['mean_tracking_error']:.4f} rad, "
+            f"max {v['max_tracking_error']:.4f} rad"
+        )
+    print(
+        f"  throughput: {report.frames_per_second:.0f} frames/s (state replay + writing; "
+        f"{report.seconds:.1f} s in all, with sim start-up)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

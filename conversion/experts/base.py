@@ -1,0 +1,188 @@
+"""Waypoint experts: a sequence of end-effector targets tracked by a P-controller on OSC_POSE delta actions.
+
+An OSC_POSE action per robot is (dx, dy, dz, rx, ry, rz, gripper) in [-1, 1], where +-1 commands
++-``output_max`` (robosuite default 0.05 m, 0.5 rad) in the robot's base frame and the gripper is -1 open,
++1 close. Targets are world-frame positions plus a yaw of the (downward-pointing) gripper; the expert turns
+them into base-frame deltas. The gripper frame is robosuite's ``grip_site`` (fingers close along its x-axis).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import robosuite.utils.transform_utils as T
+
+GRIPPER_OPEN = -1.0
+GRIPPER_CLOSED = 1.0
+# Gripper pointing straight down, fingers closing along world y: grip_site x -> world y, z -> world -z.
+GRIPPER_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+@dataclass(frozen=True)
+class Operator:
+    """How one (simulated) human operator drives a task: the knobs that make demos differ between operators.
+
+    approach_offset: world (dx, dy) of the hover waypoint relative to the grasp point, i.e. the direction
+        the gripper comes from before descending.
+    hover_height: height of the hover waypoint above the grasp point (m).
+    grasp_height: z offset of the grasp point relative to the grasped part (m).
+    yaw_offset: extra gripper yaw at the grasp (rad); experts keep it a symmetry of the grasped part.
+    speed: largest translation command (fraction of ``output_max``), i.e. how fast the operator moves.
+    gain: P gain (1 = command the whole remaining error each step, before clipping).
+    pause_steps: steps the operator waits at the hover point and after closing the gripper.
+    close_steps: steps the gripper command is held closed before lifting.
+    lift_height: how high the operator lifts the object (m).
+    """
+
+    name: str
+    approach_offset: tuple[float, float] = (0.0, 0.0)
+    hover_height: float = 0.08
+    grasp_height: float = 0.0
+    yaw_offset: float = 0.0
+    speed: float = 0.6
+    gain: float = 1.0
+    pause_steps: int = 0
+    close_steps: int = 12
+    lift_height: float = 0.15
+
+
+@dataclass(frozen=True)
+class ArmTarget:
+    """Where one arm should go: world position of the grip site, gripper yaw (rad), gripper command."""
+
+    pos: np.ndarray
+    yaw: float
+    gripper: float
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """One phase: ``targets(obs)`` (one :class:`ArmTarget` per robot, recomputed every step, so it follows
+    moving objects) is tracked until every arm is within ``tolerance`` (m) and the phase is at least
+    ``hold_steps`` old, or until ``max_steps``. ``tolerance=None`` means only ``hold_steps`` ends the phase.
+    ``speed_scale`` scales the operator's speed in this phase (e.g. a careful final descent);
+    ``settle_steps`` is how many consecutive steps the arms must stay within ``tolerance`` (no overshoot).
+    """
+
+    name: str
+    targets: Callable[[dict], list[ArmTarget]]
+    tolerance: float | None = 0.01
+    hold_steps: int = 0
+    max_steps: int = 120
+    speed_scale: float = 1.0
+    settle_steps: int = 1
+
+
+def yaw_of(rotation: np.ndarray) -> float:
+    """Yaw of a gripper frame: angle of its finger axis (x) in the world xy-plane, 0 = world y."""
+    finger_axis = rotation[:, 0]
+    return float(np.arctan2(-finger_axis[0], finger_axis[1]))
+
+
+def rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def wrap_angle(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+def nearest_equivalent(angle: float, reference: float, period: float) -> float:
+    """The angle ``angle + k * period`` closest to ``reference``."""
+    return reference + wrap_angle((angle - reference) * 2 * np.pi / period) * period / (2 * np.pi)
+
+
+def quat_xyzw_yaw(quat_xyzw: np.ndarray) -> float:
+    """Rotation about world z of an object whose orientation is (about) a pure yaw."""
+    mat = T.quat2mat(np.asarray(quat_xyzw))
+    return float(np.arctan2(mat[1, 0], mat[0, 0]))
+
+
+class WaypointExpert(ABC):
+    """A scripted expert: ``reset(obs)`` after ``env.reset()``, then ``policy(obs) -> action`` every step.
+
+    Subclasses give the task's phases in :meth:`plan`; ``finished`` is True once the last phase has ended
+    (the generator then lets the episode run out or stops on success).
+    """
+
+    def __init__(self, env, operator: Operator):
+        self.env = env
+        self.operator = operator
+        self._phases: list[Waypoint] = []
+        self._phase = 0
+        self._phase_steps = 0
+        self._settled_steps = 0
+
+    @abstractmethod
+    def plan(self, obs: dict) -> list[Waypoint]:
+        """The task's phases for the episode that ``obs`` starts."""
+
+    def reset(self, obs: dict) -> None:
+        self._phases = self.plan(obs)
+        self._phase = 0
+        self._phase_steps = 0
+        self._settled_steps = 0
+
+    @property
+    def finished(self) -> bool:
+        return self._phase >= len(self._phases)
+
+    @property
+    def phase_name(self) -> str:
+        return "done" if self.finished else self._phases[self._phase].name
+
+    # --- robot state ----------------------------------------------------------------------------------------
+    def eef_pos(self, robot: int) -> np.ndarray:
+        site = self.env.robots[robot].eef_site_id["right"]
+        return np.array(self.env.sim.data.site_xpos[site])
+
+    def eef_rotation(self, robot: int) -> np.ndarray:
+        site = self.env.robots[robot].eef_site_id["right"]
+        return np.array(self.env.sim.data.site_xmat[site]).reshape(3, 3)
+
+    def eef_yaw(self, robot: int) -> float:
+        return yaw_of(self.eef_rotation(robot))
+
+    def base_rotation(self, robot: int) -> np.ndarray:
+        body = self.env.sim.model.body_name2id(self.env.robots[robot].robot_model.root_body)
+        return np.array(self.env.sim.data.body_xmat[body]).reshape(3, 3)
+
+    # --- control --------------------------------------------------------------------------------------------
+    def arm_action(self, robot: int, target: ArmTarget, speed_scale: float = 1.0) -> np.ndarray:
+        """OSC_POSE delta action (7,) moving ``robot`` toward ``target`` (P-control, clipped to the speed)."""
+        op = self.operator
+        speed = op.speed * speed_scale
+        to_base = self.base_rotation(robot).T
+        pos_error = to_base @ (target.pos - self.eef_pos(robot))
+        translation = op.gain * pos_error / 0.05
+        norm = np.linalg.norm(translation)
+        if norm > speed:
+            translation *= speed / norm
+        desired = rot_z(target.yaw) @ GRIPPER_DOWN
+        rotation_error = T.quat2axisangle(T.mat2quat(desired @ self.eef_rotation(robot).T))
+        rotation = np.clip(to_base @ rotation_error / 0.5, -0.5, 0.5)
+        return np.concatenate([translation, rotation, [target.gripper]])
+
+    def policy(self, obs: dict) -> np.ndarray:
+        """Action for the current step (all robots concatenated); advances the phase when its target is reached."""
+        if self.finished:
+            targets, speed_scale = self._hold_targets, 1.0
+        else:
+            phase = self._phases[self._phase]
+            speed_scale = phase.speed_scale
+            targets = phase.targets(obs)
+            self._hold_targets = [ArmTarget(t.pos.copy(), t.yaw, t.gripper) for t in targets]
+            self._phase_steps += 1
+            reached = phase.tolerance is None or all(
+                np.linalg.norm(t.pos - self.eef_pos(i)) < phase.tolerance for i, t in enumerate(targets)
+            )
+            self._settled_steps = self._settled_steps + 1 if reached else 0
+            settled = self._settled_steps >= phase.settle_steps
+            if (settled and self._phase_steps >= phase.hold_steps) or self._phase_steps >= phase.max_steps:
+                self._phase += 1
+                self._phase_steps = self._settled_steps = 0
+        return np.concatenate([self.arm_action(i, t, speed_scale) for i, t in enumerate(targets)])

@@ -1,0 +1,181 @@
+"""``graphdiff-demos``: scripted-expert demonstrations written in robomimic's v1.5 low-dim hdf5 layout.
+
+Each attempt resets the env with its own seed, lets a scripted operator drive it with OSC_POSE delta actions
+and keeps the demo only if ``env._check_success()`` holds at its end. ``--style ph`` uses one proficient
+operator, ``--style mh`` cycles through several distinct ones (recorded as ``ep_meta["operator"]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from conversion.experts import STYLES, expert_class, operators_for
+from conversion.robomimic_layout import DemoRecord, RobomimicWriter, make_env_args, robomimic_obs
+from lerobot_graphdiff.graph.spec import TASKS, get_task_spec
+from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_task_env
+
+# A demo ends once success has held this many consecutive steps, so its last recorded state is a success.
+SUCCESS_HOLD_STEPS = 2
+
+
+@dataclass
+class GenerationReport:
+    """What a :func:`generate_demos` run produced and how well the expert did."""
+
+    task: str
+    style: str
+    output: Path
+    num_demos: int
+    attempts: int
+    total_steps: int
+    seconds: float
+    operators: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def success_rate(self) -> float:
+        return self.num_demos / self.attempts if self.attempts else 0.0
+
+    @property
+    def demos_per_second(self) -> float:
+        return self.num_demos / self.seconds if self.seconds > 0 else float("inf")
+
+    def summary(self) -> str:
+        operators = ", ".join(f"{name} {count}" for name, count in self.operators.items())
+        return (
+            f"{self.num_demos} {self.task} demos ({self.style}, {self.total_steps} steps) -> {self.output}\n"
+            f"expert success rate: {self.num_demos}/{self.attempts} = {100 * self.success_rate:.1f}%\n"
+            f"speed: {self.demos_per_second:.2f} demos/s ({self.seconds:.1f} s)\n"
+            f"operators: {operators}"
+        )
+
+
+def _episode_seed(seed: int, attempt: int) -> int:
+    return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
+
+
+def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: float, max_steps: int):
+    """Roll out one episode from the env's current reset; returns (DemoRecord, success)."""
+    obs = env.reset()
+    demo = DemoRecord(model_file=env.sim.model.get_xml())
+    demo.ep_meta = dict(env.get_ep_meta()) if hasattr(env, "get_ep_meta") else {}
+    expert.reset(obs)
+    current = robomimic_obs(obs, num_robots)
+    successes_in_a_row = 0
+    for _ in range(max_steps):
+        state = env.sim.get_state().flatten()
+        action = expert.policy(obs)
+        if noise > 0:
+            arm_dims = np.ones(action.shape, dtype=bool)
+            arm_dims[6::7] = False  # every 7th entry is a gripper command
+            action = np.where(arm_dims, action + rng.normal(0.0, noise, action.shape), action)
+        action = np.clip(action, -1.0, 1.0)
+        obs, reward, _, _ = env.step(action)
+        following = robomimic_obs(obs, num_robots)
+        demo.add_step(state, current, action, reward, following)
+        current = following
+        successes_in_a_row = successes_in_a_row + 1 if env._check_success() else 0
+        if successes_in_a_row >= SUCCESS_HOLD_STEPS:
+            return demo, True
+    return demo, False
+
+
+def generate_demos(
+    task: str,
+    num_demos: int,
+    output: str | Path,
+    seed: int = 0,
+    noise: float = 0.0,
+    style: str = "ph",
+    max_attempts: int | None = None,
+    progress: bool = True,
+) -> GenerationReport:
+    """Write ``num_demos`` successful scripted demos of ``task`` to ``output`` (robomimic v1.5 low-dim layout).
+
+    Attempt ``k`` resets the env with a seed derived from ``(seed, k)``, so a run is reproducible. Failed
+    attempts are discarded; after ``max_attempts`` (default ``3 * num_demos + 10``) a RuntimeError is raised and
+    no file is written.
+    """
+    import robosuite
+
+    if num_demos < 1:
+        raise ValueError(f"num_demos must be >= 1, got {num_demos}")
+    if noise < 0:
+        raise ValueError(f"noise must be >= 0, got {noise}")
+    spec = get_task_spec(task)
+    operators = operators_for(task, style)
+    max_attempts = max_attempts if max_attempts is not None else 3 * num_demos + 10
+    env = make_task_env(task, controller=OSC_POSE)
+    env_args = make_env_args(task, robosuite.__version__, base_env_kwargs(task, OSC_POSE))
+    expert_cls = expert_class(task)
+    used = Counter()
+    attempts = total_steps = 0
+    start = time.perf_counter()
+    try:
+        with RobomimicWriter(output, env_args) as writer, tqdm(
+            total=num_demos, desc=f"{task} demos ({style})", unit="demo", disable=not progress
+        ) as bar:
+            while writer.num_demos < num_demos:
+                if attempts >= max_attempts:
+                    raise RuntimeError(
+                        f"{task} expert ({style}) succeeded in only {writer.num_demos} of {attempts} attempts "
+                        f"(wanted {num_demos}); raise --max-attempts or lower --noise (now {noise})"
+                    )
+                operator = operators[writer.num_demos % len(operators)]
+                np.random.seed(_episode_seed(seed, attempts))  # robosuite samples placements from np.random
+                rng = np.random.default_rng([seed, attempts, 1])
+                demo, success = run_episode(
+                    env, expert_cls(env, operator), spec.num_robots, rng, noise, expert_cls.max_steps
+                )
+                attempts += 1
+                if success:
+                    demo.ep_meta["operator"] = operator.name
+                    writer.add_demo(demo)
+                    used[operator.name] += 1
+                    total_steps += len(demo)
+                    bar.update(1)
+                bar.set_postfix(success=f"{writer.num_demos}/{attempts}")
+    finally:
+        env.close()
+    return GenerationReport(
+        task, style, Path(output), num_demos, attempts, total_steps, time.perf_counter() - start, dict(used)
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="graphdiff-demos", description=__doc__.splitlines()[0])
+    parser.add_argument("--task", required=True, choices=TASKS, help="robosuite task")
+    parser.add_argument("--num-demos", type=int, required=True, help="successful demos to write")
+    parser.add_argument("--output", type=Path, required=True, help="hdf5 file to write (replaced if it exists)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed: the same seed gives the same file")
+    parser.add_argument("--noise", type=float, default=0.0, help="std of Gaussian noise on the arm action dims")
+    parser.add_argument("--style", choices=STYLES, default="ph", help="ph: one proficient operator, mh: several")
+    parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many episodes")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        report = generate_demos(
+            args.task, args.num_demos, args.output, args.seed, args.noise, args.style, args.max_attempts
+        )
+    except (RuntimeError, ValueError) as err:
+        print(f"graphdiff-demos: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"graphdiff-demos: interrupted, {args.output} not written", file=sys.stderr)
+        return 130
+    print(report.summary())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""Reading robomimic hdf5 files (v1.5 low-dim layout, also older v0.1 files) with checks that name the culprit.
+
+Only what robomimic itself writes is read: ``data.attrs["env_args"]``, and per demo ``states``, ``actions``,
+``attrs["model_file"]``, optionally ``obs`` / ``next_obs`` and ``mask/<filter_key>``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from lerobot_graphdiff.graph.spec import TaskGraphSpec, get_task_spec
+
+
+class RobomimicFormatError(ValueError):
+    """A robomimic file (or one of its demos) is unusable; the message names the file, demo and key."""
+
+    def __init__(self, path: Path, problem: str, demo: str | None = None, key: str | None = None):
+        where = str(path) + (f", demo {demo!r}" if demo else "") + (f", key {key!r}" if key else "")
+        super().__init__(f"{where}: {problem}")
+        self.path, self.demo, self.key = path, demo, key
+
+
+@dataclass
+class RobomimicDemo:
+    """One demo's arrays, validated: finite, non-empty, consistent lengths."""
+
+    name: str
+    states: np.ndarray  # (T, 1 + nq + nv)
+    actions: np.ndarray  # (T, A) as recorded (OSC_POSE deltas + gripper per robot)
+    model_file: str
+    next_obs: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.states)
+
+
+def _demo_sort_key(name: str):
+    match = re.fullmatch(r"demo_(\d+)", name)
+    return (0, int(match.group(1)), name) if match else (1, 0, name)
+
+
+class RobomimicFile:
+    """An open robomimic hdf5 file. Use as a context manager.
+
+    Raises :class:`RobomimicFormatError` for a file that is not hdf5 / truncated, lacks ``data`` or
+    ``env_args``, or names an env this project has no graph spec for.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise RobomimicFormatError(self.path, "file not found")
+        try:
+            self._h5 = h5py.File(self.path, "r")
+        except OSError as err:
+            raise RobomimicFormatError(self.path, f"not a readable hdf5 file (truncated or corrupt?): {err}") from None
+        try:
+            self._check_header()
+        except Exception:
+            self._h5.close()
+            raise
+
+    def _check_header(self) -> None:
+        if "data" not in self._h5:
+            raise RobomimicFormatError(self.path, "no 'data' group: not a robomimic dataset", key="data")
+        raw = self._h5["data"].attrs.get("env_args")
+        if raw is None:
+            raise RobomimicFormatError(self.path, "missing env_args: cannot rebuild the sim", key="data.attrs/env_args")
+        try:
+            self.env_args = json.loads(raw)
+        except json.JSONDecodeError as err:
+            raise RobomimicFormatError(self.path, f"env_args is not JSON: {err}", key="data.attrs/env_args") from None
+        env_name = self.env_args.get("env_name")
+        try:
+            self.spec: TaskGraphSpec = get_task_spec(env_name)
+        except ValueError as err:
+            raise RobomimicFormatError(self.path, str(err), key="env_args/env_name") from None
+
+    def __enter__(self) -> RobomimicFile:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._h5.close()
+
+    @property
+    def control_freq(self) -> float:
+        return float(self.env_args.get("env_kwargs", {}).get("control_freq", 20))
+
+    def demo_names(self, filter_key: str | None = None) -> list[str]:
+        """Demo keys in numeric order, optionally restricted to ``mask/<filter_key>``."""
+        if filter_key is None:
+            names = list(self._h5["data"].keys())
+        else:
+            masks = self._h5.get("mask")
+            if masks is None or filter_key not in masks:
+                available = sorted(masks.keys()) if masks is not None else []
+                raise RobomimicFormatError(
+                    self.path, f"no filter key {filter_key!r} (available: {available or 'none'})", key=f"mask/{filter_key}"
+                )
+            names = [n.decode() if isinstance(n, bytes) else str(n) for n in masks[filter_key][()]]
+            missing = [n for n in names if n not in self._h5["data"]]
+            if missing:
+                raise RobomimicFormatError(self.path, f"mask lists demos that do not exist: {missing}", key=f"mask/{filter_key}")
+        return sorted(names, key=_demo_sort_key)
+
+    def masks_of(self) -> dict[str, list[str]]:
+        """Every filter key and its demos (empty if the file has no masks)."""
+        masks = self._h5.get("mask")
+        if masks is None:
+            return {}
+        return {k: [n.decode() if isinstance(n, bytes) else str(n) for n in masks[k][()]] for k in masks}
+
+    def read_demo(self, name: str) -> RobomimicDemo:
+        """Load and validate one demo."""
+        group = self._h5["data"].get(name)
+        if group is None:
+            raise RobomimicFormatError(self.path, "no such demo", demo=name)
+        arrays = {}
+        for key in ("states", "actions"):
+            if key not in group:
+                raise RobomimicFormatError(self.path, f"missing '{key}'", demo=name, key=key)
+            arrays[key] = np.asarray(group[key][()], dtype=np.float64)
+        states, actions = arrays["states"], arrays["actions"]
+        if states.ndim != 2 or len(states) == 0:
+            raise RobomimicFormatError(self.path, f"zero-length or malformed demo (states shape {states.shape})", demo=name, key="states")
+        if len(actions) != len(states):
+            raise RobomimicFormatError(
+                self.path, f"{len(actions)} actions for {len(states)} states", demo=name, key="actions"
+            )
+        model_file = group.attrs.get("model_file")
+        if model_file is None:
+            raise RobomimicFormatError(self.path, "missing model_file attribute", demo=name, key="attrs/model_file")
+        next_obs = {}
+        for prefix in ("obs", "next_obs"):
+            if prefix not in group:
+                continue
+            for key, dset in group[prefix].items():
+                value = np.asarray(dset[()])
+                if np.issubdtype(value.dtype, np.floating) and not np.isfinite(value).all():
+                    raise RobomimicFormatError(self.path, "non-finite values (NaN/inf)", demo=name, key=f"{prefix}/{key}")
+                if prefix == "next_obs":
+                    next_obs[key] = value
+        for key, value in arrays.items():
+            if not np.isfinite(value).all():
+                bad = int(np.argwhere(~np.isfinite(value))[0, 0])
+                raise RobomimicFormatError(self.path, f"non-finite values (NaN/inf) from step {bad}", demo=name, key=key)
+        return RobomimicDemo(name, states, actions, str(model_file), next_obs)

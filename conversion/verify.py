@@ -1,0 +1,100 @@
+"""Open-loop check of a conversion: replay the dataset's joint-velocity actions from each demo's first state.
+
+If the labels and the command range are right, a JOINT_VELOCITY env driven by the converted actions retraces
+the demo closely enough to succeed at the task, like the original OSC demo did.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from conversion.replay import StateReplayer
+from conversion.robomimic_reader import RobomimicFile
+from lerobot_graphdiff.graph.features import ACTION
+from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROBOT
+
+
+@dataclass
+class VerifyReport:
+    """Success rate and arm joint tracking error (rad; |q_replay - q_demo| over all steps and joints)."""
+
+    num_episodes: int
+    num_success: int
+    mean_tracking_error: float
+    max_tracking_error: float
+    per_episode: list[dict] = field(default_factory=list)
+
+    @property
+    def success_rate(self) -> float:
+        return self.num_success / max(self.num_episodes, 1)
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "success_rate": self.success_rate}
+
+
+def _episode_actions(root: Path) -> dict[int, np.ndarray]:
+    import pyarrow.parquet as pq
+
+    tables = [pq.read_table(p, columns=["episode_index", "frame_index", ACTION]) for p in sorted(root.glob("data/*/*.parquet"))]
+    out: dict[int, list] = {}
+    for table in tables:
+        episodes = table["episode_index"].to_numpy()
+        frames = table["frame_index"].to_numpy()
+        actions = np.stack(table[ACTION].to_numpy(zero_copy_only=False)).astype(np.float64)
+        for ep in np.unique(episodes):
+            sel = episodes == ep
+            out.setdefault(int(ep), []).append((frames[sel], actions[sel]))
+    result = {}
+    for ep, parts in out.items():
+        frames = np.concatenate([f for f, _ in parts])
+        actions = np.concatenate([a for _, a in parts])
+        result[ep] = actions[np.argsort(frames)]
+    return result
+
+
+def replay_actions(replayer: StateReplayer, demo, actions: np.ndarray) -> tuple[bool, np.ndarray]:
+    """Step ``actions`` open-loop from the demo's first state: (succeeded at any step, (T, R*7) joint angles)."""
+    env = replayer.env
+    replayer.load_model(demo.model_file, force=True)  # a hard reset: fresh controllers for every episode
+    replayer.set_state(demo, 0)
+    spec = replayer.spec
+    qpos, success = [], False
+    for action in actions:
+        env.step(action)
+        q = replayer.reader.robot_qpos(env.sim).reshape(spec.num_robots, STATE_DIM_PER_ROBOT)
+        qpos.append(q[:, :ARM_JOINTS_PER_ROBOT].ravel())
+        success = success or bool(env._check_success())
+    return success, np.asarray(qpos)
+
+
+def verify_conversion(root: Path, source: RobomimicFile, replayer: StateReplayer, progress: bool = True) -> VerifyReport:
+    """Replay every episode of the dataset at ``root`` (converted from ``source``) and measure it."""
+    import json
+
+    info = json.loads((Path(root) / "meta/graphdiff_conversion.json").read_text())
+    actions_by_episode = _episode_actions(Path(root))
+    spec = replayer.spec
+    per_episode, errors = [], []
+    for ep in tqdm(info["episodes"], desc="verifying", unit="episode", disable=not progress):
+        demo = source.read_demo(ep["demo"])
+        actions = actions_by_episode[ep["episode_index"]]
+        success, qpos = replay_actions(replayer, demo, actions)
+        demo_q = demo.states[:, 1:][:, replayer.reader.robot_qpos_indices].reshape(len(demo.states), spec.num_robots, -1)
+        demo_q = demo_q[:, :, :ARM_JOINTS_PER_ROBOT].reshape(len(demo.states), -1)
+        err = np.abs(qpos[:-1] - demo_q[1:]) if len(qpos) > 1 else np.zeros((1, demo_q.shape[1]))
+        errors.append(err.ravel())
+        per_episode.append(
+            {"demo": ep["demo"], "success": success, "mean_tracking_error": float(err.mean()), "max_tracking_error": float(err.max())}
+        )
+    all_err = np.concatenate(errors)
+    return VerifyReport(
+        num_episodes=len(per_episode),
+        num_success=sum(e["success"] for e in per_episode),
+        mean_tracking_error=float(all_err.mean()),
+        max_tracking_error=float(all_err.max()),
+        per_episode=per_episode,
+    )

@@ -1,0 +1,22 @@
+"""Graph network building blocks shared by the project's graph policies (GraphDDPM, ARGG).
+
+Every module works on batched dense node tensors ``(B, N, ·)`` over one fixed topology
+(``edge_index`` (2, E), ``edge_type`` (E,)); see :class:`GraphStructure`.
+"""
+
+from lerobot_graphdiff.nn.egnn import EGCL
+from lerobot_graphdiff.nn.embeddings import DiffusionStepEncoder, sinusoidal_embedding
+from lerobot_graphdiff.nn.encoder import FiLM, GraphEncoder, GraphEncoding, apply_film
+from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
+
+__all__ = [
+    "EGCL",
+    "DiffusionStepEncoder",
+    "FiLM",
+    "GraphEncoder",
+    "GraphEncoding",
+    "GraphStructure",
+    "apply_film",
+    "masked_mean_pool",
+    "sinusoidal_embedding",
+]
