@@ -141,6 +141,7 @@ def convert_robomimic_file(
 
         output.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{output.name}.partial-", dir=output.parent))
+        dataset = None
         try:
             dataset = LeRobotDataset.create(
                 repo_id,
@@ -207,6 +208,13 @@ def convert_robomimic_file(
             if output.exists():
                 shutil.rmtree(output)
             (staging / "dataset").rename(output)
+        except BaseException:
+            if dataset is not None:
+                # Close LeRobot's open writers first: left to garbage collection they would flush their
+                # buffers into the staging directory after it has been removed.
+                with contextlib.suppress(Exception):
+                    dataset.finalize()
+            raise
         finally:
             shutil.rmtree(staging, ignore_errors=True)
     return report

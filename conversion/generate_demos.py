@@ -61,9 +61,22 @@ def _episode_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
 
 
+def observe(env) -> dict:
+    """The env's observation of its current sim state, as robomimic extracts it (set state, ``forward``).
+
+    ``env.step`` computes observations from kinematics one substep old, so recompute after ``forward``.
+    robosuite's object-to-eef observables read the object pose cached by the previous update (zeros right
+    after ``reset``): updating twice makes every value that of the current state.
+    """
+    env.sim.forward()
+    env._get_observations(force_update=True)
+    return env._get_observations(force_update=True)
+
+
 def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: float, max_steps: int):
     """Roll out one episode from the env's current reset; returns (DemoRecord, success)."""
-    obs = env.reset()
+    env.reset()
+    obs = observe(env)
     demo = DemoRecord(model_file=env.sim.model.get_xml())
     demo.ep_meta = dict(env.get_ep_meta()) if hasattr(env, "get_ep_meta") else {}
     expert.reset(obs)
@@ -77,7 +90,8 @@ def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: f
             arm_dims[6::7] = False  # every 7th entry is a gripper command
             action = np.where(arm_dims, action + rng.normal(0.0, noise, action.shape), action)
         action = np.clip(action, -1.0, 1.0)
-        obs, reward, _, _ = env.step(action)
+        _, reward, _, _ = env.step(action)
+        obs = observe(env)
         following = robomimic_obs(obs, num_robots)
         demo.add_step(state, current, action, reward, following)
         current = following

@@ -4,3 +4,6 @@ Importing this package registers the project's policy and env types with LeRobot
 """
 
 __version__ = "0.1.0"
+
+# Registers the `graphddpm` policy type with LeRobot (configuration modules only: cheap to import).
+from lerobot_graphdiff.policies.graphddpm import configuration_graphddpm  # noqa: E402, F401

@@ -19,6 +19,7 @@ from conversion.experts.base import (
 
 PEG_TOP_Z = 0.95  # top of peg1 (pegs_arena.xml: centre z 0.85, half height 0.1)
 NUT_HALF_THICKNESS = 0.01
+PREGRASP_HEIGHT = 0.03  # the last stretch to the handle is straight down, whatever the approach direction
 PLACED_NUT_Z = 0.835  # nut centre when resting on the table around the peg (on_peg needs < table + 0.05)
 
 # lift_height here is the clearance of the nut's underside above the peg top while carrying.
@@ -87,6 +88,9 @@ class SquareExpert(WaypointExpert):
         def hover(o):
             return [ArmTarget(grasp_point() + np.array([*op.approach_offset, op.hover_height]), grasp_yaw, GRIPPER_OPEN)]
 
+        def above_handle(o):
+            return [ArmTarget(grasp_point() + np.array([0.0, 0.0, PREGRASP_HEIGHT]), grasp_yaw, GRIPPER_OPEN)]
+
         def descend(o):
             return [ArmTarget(grasp_point(), grasp_yaw, GRIPPER_OPEN)]
 
@@ -115,6 +119,7 @@ class SquareExpert(WaypointExpert):
 
         return [
             Waypoint("hover", hover, tolerance=0.02, hold_steps=op.pause_steps),
+            Waypoint("above_handle", above_handle, tolerance=0.008),
             Waypoint("descend", descend, tolerance=0.005, max_steps=80),
             Waypoint("close", close, tolerance=None, hold_steps=op.close_steps + op.pause_steps),
             Waypoint("lift", lift, tolerance=0.015),

@@ -72,6 +72,20 @@ def make_task_env(task: str, controller: str = JOINT_VELOCITY, **overrides):
     return robosuite.make(task, **kwargs)
 
 
+def _accepted_init_kwargs(env_cls) -> set[str]:
+    """Keyword arguments ``env_cls(...)`` accepts, following ``**kwargs`` pass-through up the MRO
+    (e.g. ``NutAssemblySquare.__init__(self, **kwargs)`` forwards to ``NutAssembly.__init__``)."""
+    accepted = set()
+    for cls in env_cls.__mro__:
+        if "__init__" not in vars(cls):
+            continue
+        params = inspect.signature(cls.__init__).parameters.values()
+        accepted |= {p.name for p in params if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return accepted
+
+
 def make_env_from_env_args(env_args: dict, controller: str = JOINT_VELOCITY, render: bool = False):
     """Rebuild the env a robomimic file was recorded in, with ``controller`` in place of the recorded one.
 
@@ -95,7 +109,7 @@ def make_env_from_env_args(env_args: dict, controller: str = JOINT_VELOCITY, ren
     if placement in _LEGACY_ENV_CONFIGURATIONS:
         kwargs["env_configuration"] = _LEGACY_ENV_CONFIGURATIONS[placement]
     env_cls = robosuite.environments.base.REGISTERED_ENVS[env_name]
-    accepted = set(inspect.signature(env_cls.__init__).parameters)
+    accepted = _accepted_init_kwargs(env_cls)
     dropped = sorted(k for k in kwargs if k not in accepted)
     if dropped:
         logger.warning("%s: ignoring env_kwargs this robosuite does not accept: %s", env_name, ", ".join(dropped))

@@ -164,7 +164,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episode", type=int, required=True, help="episode index")
     parser.add_argument("--repo-id", default=None, help="dataset repo id (default local/<root name>)")
     parser.add_argument("--save", type=Path, default=None, help="write this .rrd file instead of opening a viewer")
-    parser.add_argument("--serve", action="store_true", help="serve a web viewer (remote machines) instead of spawning one")
+    parser.add_argument(
+        "--serve", action="store_true", help="serve a web viewer (for a remote machine) instead of spawning one"
+    )
     parser.add_argument("--web-port", type=int, default=9090)
     parser.add_argument("--grpc-port", type=int, default=9876)
     args = parser.parse_args(argv)

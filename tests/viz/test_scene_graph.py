@@ -52,7 +52,8 @@ def episode_rrd(lift_dataset, episode, tmp_path_factory) -> Path:
     """graphdiff-viz (the installed console script) on that episode."""
     out = tmp_path_factory.mktemp("rrd") / "episode.rrd"
     cmd = [str(BIN / "graphdiff-viz"), "--root", str(lift_dataset.root), "--repo-id", lift_dataset.repo_id]
-    subprocess.run([*cmd, "--episode", str(episode.index), "--save", str(out)], check=True, env=OFFLINE_ENV, timeout=300)
+    cmd += ["--episode", str(episode.index), "--save", str(out)]
+    subprocess.run(cmd, check=True, env=OFFLINE_ENV, timeout=300)
     return out
 
 

@@ -1,0 +1,100 @@
+"""Processor steps for graph observations, shared by the project's graph policies.
+
+Node positions are EGNN coordinates: they must stay geometric. :class:`GraphObservationProcessorStep`
+removes the translation (per frame, the mean position of a set of origin nodes, by default the robots'
+base joints) and divides by ONE isotropic scale from the dataset statistics; per-axis min-max scaling
+would break rotation equivariance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.configs import PipelineFeatureType, PolicyFeature
+from lerobot.processor import ObservationProcessorStep
+
+from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+
+
+def base_node_indices(topology: dict) -> list[int]:
+    """The first arm joint of every robot (the nodes closest to the fixed robot bases)."""
+    indices = [i for i, name in enumerate(topology["node_names"]) if name.startswith("robot") and name.endswith("_joint1")]
+    if not indices:
+        raise ValueError(f"the topology of {topology.get('task')!r} has no robot*_joint1 node to anchor positions on")
+    return indices
+
+
+def isotropic_position_scale(position_stats: dict, origin_nodes: list[int]) -> float:
+    """One length scale for node positions from the dataset statistics.
+
+    LeRobot pools the statistics of an (N, 3) feature over its nodes (shape (3,)): the scale is then the RMS
+    distance of a node from the dataset's mean node position, sqrt(trace(var)). Per-node (N, 3) statistics
+    give the RMS distance from the origin nodes, ||mean_n - mean_o||^2 + trace(var_n) averaged over nodes.
+    """
+    try:
+        mean = np.asarray(position_stats["mean"], dtype=np.float64).reshape(-1, 3)
+        std = np.asarray(position_stats["std"], dtype=np.float64).reshape(-1, 3)
+    except KeyError as err:
+        raise ValueError(f"{OBS_NODE_POSITIONS} statistics lack {err}: recompute the dataset stats") from None
+    if len(mean) == 1:
+        squared = (std**2).sum(axis=1)
+    else:
+        origin = mean[origin_nodes].mean(axis=0)
+        squared = ((mean - origin) ** 2).sum(axis=1) + (std**2).sum(axis=1)
+    scale = float(np.sqrt(squared.mean()))
+    if not np.isfinite(scale) or scale <= 0:
+        raise ValueError(f"degenerate {OBS_NODE_POSITIONS} statistics (scale {scale})")
+    return scale
+
+
+@dataclass
+class GraphObservationProcessorStep(ObservationProcessorStep):
+    """Batch unbatched node tensors (N, ·) and map node positions to ``(p - origin) / scale``.
+
+    ``origin_nodes``: indices whose mean position is the per-frame origin. ``scale``: one float (metres per
+    unit); None means the processor was built without dataset statistics and positions cannot be used.
+    """
+
+    origin_nodes: list[int] = field(default_factory=list)
+    scale: float | None = None
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        for key in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS):
+            value = observation.get(key)
+            if isinstance(value, torch.Tensor) and value.ndim == 2:
+                observation[key] = value.unsqueeze(0)
+        if OBS_NODE_POSITIONS not in observation:
+            return observation
+        if self.scale is None:
+            raise ValueError(
+                f"no scale for {OBS_NODE_POSITIONS}: build the processors with the dataset statistics "
+                "(make_pre_post_processors(..., dataset_stats=dataset.meta.stats))"
+            )
+        positions = torch.as_tensor(observation[OBS_NODE_POSITIONS])
+        origin = positions[..., self.origin_nodes, :].mean(dim=-2, keepdim=True)
+        observation[OBS_NODE_POSITIONS] = (positions - origin) / self.scale
+        return observation
+
+    def get_config(self) -> dict[str, Any]:
+        return {"origin_nodes": list(self.origin_nodes), "scale": self.scale}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+def floor_stats_range(stats: dict, min_range: float) -> dict:
+    """Copy of one key's stats with (max - min) widened to at least ``min_range`` about its centre (and std
+    floored at min_range / 2), so that near-constant entries are not blown up by min-max / mean-std scaling."""
+    out = dict(stats)
+    if "min" in stats and "max" in stats:
+        low, high = np.asarray(stats["min"], dtype=np.float64), np.asarray(stats["max"], dtype=np.float64)
+        centre, half = (low + high) / 2, np.maximum((high - low) / 2, min_range / 2)
+        out["min"], out["max"] = (centre - half).astype(np.float32), (centre + half).astype(np.float32)
+    if "std" in stats:
+        out["std"] = np.maximum(np.asarray(stats["std"], dtype=np.float64), min_range / 2).astype(np.float32)
+    return out

@@ -1,0 +1,42 @@
+"""Shared fixtures: one small real pipeline run (scripted Lift demos -> graphdiff-convert), made once per session."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+
+LIFT_DEMOS = 6  # 5 train + 1 valid with the 90/10 split
+
+
+@dataclass(frozen=True)
+class ConvertedDataset:
+    """A LeRobotDataset written by graphdiff-convert, and the robomimic file it came from."""
+
+    root: Path
+    repo_id: str
+    source: Path
+
+
+@pytest.fixture(scope="session")
+def lift_demo_file(tmp_path_factory) -> Path:
+    from conversion.generate_demos import generate_demos
+
+    path = tmp_path_factory.mktemp("demos") / "lift_ph.hdf5"
+    generate_demos("Lift", LIFT_DEMOS, path, seed=0, progress=False)
+    return path
+
+
+@pytest.fixture(scope="session")
+def lift_dataset(tmp_path_factory, lift_demo_file) -> ConvertedDataset:
+    from conversion.convert import convert_robomimic_file
+
+    root = tmp_path_factory.mktemp("datasets") / "lift"
+    report = convert_robomimic_file(lift_demo_file, root, repo_id="local/lift_test", progress=False)
+    return ConvertedDataset(root=Path(report.output), repo_id=report.repo_id, source=lift_demo_file)

@@ -1,0 +1,137 @@
+"""Every kind of bad input gets an error naming file, demo and key, and leaves nothing behind."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from conversion.convert import convert_robomimic_file
+from conversion.robomimic_reader import RobomimicFormatError
+
+
+def _broken_copy(src, dst, edit):
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        edit(f)
+    return dst
+
+
+def _set_env_name(f, name):
+    args = json.loads(f["data"].attrs["env_args"])
+    args["env_name"] = name
+    f["data"].attrs["env_args"] = json.dumps(args)
+
+
+def _nan_in(key):
+    def edit(f):
+        data = f[f"data/demo_1/{key}"][()]
+        data[2, 0] = np.nan
+        del f[f"data/demo_1/{key}"]
+        f[f"data/demo_1/{key}"] = data
+
+    return edit
+
+
+def _zero_length(f):
+    for key in ("states", "actions"):
+        width = f[f"data/demo_1/{key}"].shape[1]
+        del f[f"data/demo_1/{key}"]
+        f[f"data/demo_1/{key}"] = np.zeros((0, width))
+
+
+DEMO_LEVEL = {
+    "missing states": (lambda f: f.__delitem__("data/demo_1/states"), ["demo_1", "'states'"]),
+    "nan in states": (_nan_in("states"), ["demo_1", "'states'", "NaN"]),
+    "nan in observations": (_nan_in("obs/robot0_joint_pos"), ["demo_1", "obs/robot0_joint_pos", "NaN"]),
+    "zero-length demo": (_zero_length, ["demo_1", "zero-length"]),
+}
+FILE_LEVEL = {
+    "missing env_args": (lambda f: f["data"].attrs.__delitem__("env_args"), ["env_args"]),
+    "unknown env": (lambda f: _set_env_name(f, "Stack"), ["env_name", "Unknown task 'Stack'"]),
+}
+
+
+def _assert_nothing_written(out):
+    assert not out.exists()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.partial")]
+
+
+@pytest.mark.parametrize("case", sorted(DEMO_LEVEL) + sorted(FILE_LEVEL))
+def test_bad_file_is_refused_with_a_precise_error(tmp_path, lift_demo_file, case):
+    edit, expected = {**DEMO_LEVEL, **FILE_LEVEL}[case]
+    bad = _broken_copy(lift_demo_file, tmp_path / "bad.hdf5", edit)
+    out = tmp_path / "out"
+    with pytest.raises(RobomimicFormatError) as err:
+        convert_robomimic_file(bad, out, progress=False)
+    assert "bad.hdf5" in str(err.value)
+    for fragment in expected:
+        assert fragment in str(err.value)
+    _assert_nothing_written(out)
+
+
+@pytest.mark.parametrize("case", sorted(DEMO_LEVEL))
+def test_skip_bad_demos_converts_the_rest(tmp_path, lift_demo_file, case):
+    bad = _broken_copy(lift_demo_file, tmp_path / "bad.hdf5", DEMO_LEVEL[case][0])
+    report = convert_robomimic_file(bad, tmp_path / "out", skip_bad_demos=True, progress=False)
+    assert list(report.skipped_demos) == ["demo_1"]
+    with h5py.File(lift_demo_file) as f:
+        assert report.num_episodes == len(f["data"]) - 1
+
+
+@pytest.mark.parametrize("content", [b"this is not an hdf5 file\n", "truncated"])
+def test_unreadable_files(tmp_path, lift_demo_file, content):
+    bad = tmp_path / "bad.hdf5"
+    data = lift_demo_file.read_bytes()
+    bad.write_bytes(data[: len(data) // 2] if content == "truncated" else content)
+    out = tmp_path / "out"
+    with pytest.raises(RobomimicFormatError, match="bad.hdf5: not a readable hdf5 file"):
+        convert_robomimic_file(bad, out, progress=False)
+    _assert_nothing_written(out)
+
+
+def test_unknown_filter_key(tmp_path, lift_demo_file):
+    with pytest.raises(RobomimicFormatError, match=r"no filter key 'test' \(available: \['train', 'valid'\]\)"):
+        convert_robomimic_file(lift_demo_file, tmp_path / "out", filter_key="test", progress=False)
+
+
+def test_cli_reports_errors_without_traceback(tmp_path, lift_demo_file):
+    bad = _broken_copy(lift_demo_file, tmp_path / "bad.hdf5", DEMO_LEVEL["missing states"][0])
+    proc = subprocess.run(
+        [sys.executable, "-m", "conversion.convert", "--input", str(bad), "--output", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 2
+    assert "graphdiff-convert: error:" in proc.stderr and "demo 'demo_1'" in proc.stderr
+    assert "Traceback" not in proc.stderr.split("graphdiff-convert: error:")[-1]
+
+
+def test_ctrl_c_leaves_no_partial_dataset(tmp_path, lift_demo_file):
+    big = tmp_path / "big.hdf5"
+    shutil.copy(lift_demo_file, big)
+    with h5py.File(big, "r+") as f:  # 60 demos: long enough to be interrupted mid-way
+        names = list(f["data"])
+        for i in range(60 - len(names)):
+            f.copy(f[f"data/{names[i % len(names)]}"], f["data"], name=f"demo_{len(names) + i}")
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "conversion.convert", "--input", str(big), "--output", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob(".out.partial-*/dataset/data")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "interrupted, nothing written" in stderr
+    _assert_nothing_written(out)
