@@ -1,0 +1,32 @@
+# Two commands do everything on a fresh machine (see README):
+#   make main   set up .venv, then demos -> dataset -> train -> simulated eval, printing the success rate
+#   make test   set up .venv, then run the test suite
+VENV := .venv
+# lerobot 0.6.1 needs Python 3.12; pyenv shims refuse python3.12 when another version is global.
+PYTHON312 := $(shell for p in python3.12 $$(ls -d $$HOME/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null) /usr/bin/python3.12; do \
+	$$p -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1 && { echo $$p; break; }; done)
+export MUJOCO_GL ?= egl
+export TOKENIZERS_PARALLELISM := false
+
+.PHONY: setup main quick test clean
+
+$(VENV)/.installed: pyproject.toml
+	@test -n "$(PYTHON312)" || { echo "Python 3.12 not found: lerobot 0.6.1 requires it" >&2; exit 1; }
+	$(PYTHON312) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --upgrade pip
+	$(VENV)/bin/pip install --quiet -e '.[test]'
+	touch $@
+
+setup: $(VENV)/.installed
+
+main: setup
+	$(VENV)/bin/graphdiff-main --output-dir outputs/main
+
+quick: setup
+	$(VENV)/bin/graphdiff-main --output-dir outputs/quick --quick
+
+test: setup
+	$(VENV)/bin/python -m pytest -q -ra
+
+clean:
+	rm -rf outputs

@@ -1,0 +1,58 @@
+"""Thesis Fig. 4.5: trained from scratch on one observation with two action modes, GraphDDPM samples both
+modes and does not collapse onto their average (what an MSE regressor would predict)."""
+
+from __future__ import annotations
+
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+
+from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.graph.spec import get_task_spec
+from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
+from lerobot_graphdiff.policies.graphddpm.modeling_graphddpm import GraphDDPMPolicy
+
+MODE = 0.6  # normalised joint velocity of mode "+" (mode "-" is its negative)
+
+
+def test_two_action_modes_are_both_sampled():
+    torch.manual_seed(0)
+    torch.set_num_threads(2)
+    spec = get_task_spec("Lift")
+    n, horizon = spec.num_nodes, 8
+    config = GraphDDPMConfig(
+        n_obs_steps=1, horizon=horizon, n_action_steps=horizon, hidden_dim=64, encoder_layers=1, denoiser_layers=2,
+        num_train_timesteps=50, ema_decay=0.99, device="cpu", push_to_hub=False,
+        graph_topology=spec.to_dict(), optimizer_lr=3e-3,
+    )
+    config.input_features = {
+        OBS_NODE_FEATURES: PolicyFeature(FeatureType.STATE, (n, 7)),
+        OBS_NODE_POSITIONS: PolicyFeature(FeatureType.STATE, (n, 3)),
+    }
+    config.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (spec.action_dim,))}
+    policy = GraphDDPMPolicy(config)
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=config.optimizer_lr)
+
+    batch_size = 64
+    observation = {
+        OBS_NODE_FEATURES: torch.randn(1, 1, n, 7).expand(batch_size, -1, -1, -1),
+        OBS_NODE_POSITIONS: torch.randn(1, 1, n, 3).expand(batch_size, -1, -1, -1),
+    }
+    policy.train()
+    for _ in range(600):
+        sign = torch.randint(0, 2, (batch_size, 1, 1)) * 2.0 - 1.0
+        actions = (sign * MODE).expand(batch_size, horizon, spec.action_dim)
+        batch = {**observation, ACTION: actions, "action_is_pad": torch.zeros(batch_size, horizon, dtype=torch.bool)}
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        policy.update()
+    policy.eval()
+
+    samples = policy.predict_action_chunk({k: v[:1].expand(200, -1, -1, -1) for k, v in observation.items()})
+    per_sample = samples[..., :7].mean(dim=(1, 2))  # mean arm-joint velocity of each sampled chunk
+    near_plus = ((per_sample - MODE).abs() < 0.2).float().mean()
+    near_minus = ((per_sample + MODE).abs() < 0.2).float().mean()
+    assert near_plus > 0.2 and near_minus > 0.2, f"modes covered: +{near_plus:.2f} / -{near_minus:.2f}"
+    assert near_plus + near_minus > 0.8, "most samples must lie on a mode"
+    assert (per_sample.abs() < 0.2).float().mean() < 0.1, "samples collapsed onto the average of the modes"
