@@ -108,6 +108,56 @@ def _prepare_output(output: Path, overwrite: bool) -> None:
             raise FileExistsError(f"{output} exists and is not a LeRobotDataset: refusing to delete it")
 
 
+@contextlib.contextmanager
+def _staging_directory(output: Path):
+    """A hidden directory beside ``output``; whatever the body leaves in ``<staging>/dataset`` replaces
+    ``output`` on success. On any error (Ctrl-C included) the staging directory is removed."""
+    output.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{output.name}.partial-", dir=output.parent))
+    try:
+        yield staging / "dataset"
+        if output.exists():
+            shutil.rmtree(output)
+        (staging / "dataset").rename(output)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+@dataclass
+class _WrittenEpisodes:
+    episodes: list[dict] = field(default_factory=list)
+    skipped: dict[str, str] = field(default_factory=dict)
+    num_frames: int = 0
+    clipped_frames: float = 0.0
+
+
+def _write_episodes(dataset, source: RobomimicFile, names: list[str], skip_bad_demos: bool, progress: bool):
+    """Replay and save every demo as one episode; returns what was written and skipped."""
+    replayer = StateReplayer(source)
+    masks = source.masks_of()
+    out = _WrittenEpisodes()
+    with _fast_episode_writing(dataset.features):
+        for name in tqdm(names, desc=f"converting {source.path.name}", unit="demo", disable=not progress):
+            try:
+                demo = source.read_demo(name)
+                arrays = replayer.replay(demo)
+            except RobomimicFormatError as err:
+                if not skip_bad_demos:
+                    raise
+                logger.warning("skipping demo: %s", err)
+                out.skipped[name] = str(err)
+                continue
+            index = len(out.episodes)
+            dataset.save_episode(episode_data=_episode_buffer(arrays, index, source.control_freq, source.spec.description))
+            in_masks = sorted(k for k, v in masks.items() if name in v)
+            out.episodes.append({"episode_index": index, "demo": name, "num_frames": demo.num_frames, "masks": in_masks})
+            out.num_frames += demo.num_frames
+            out.clipped_frames += arrays.clipped_fraction * demo.num_frames
+    if not out.episodes:
+        raise RobomimicFormatError(source.path, "every demo was skipped: nothing to write")
+    return out, replayer
+
+
 def convert_robomimic_file(
     input_path: str | Path,
     output: str | Path,
@@ -130,93 +180,53 @@ def convert_robomimic_file(
     repo_id = repo_id or f"local/{output.name}"
     _prepare_output(output, overwrite)
 
-    with RobomimicFile(input_path) as source:
+    with RobomimicFile(input_path) as source, _staging_directory(output) as root:
         spec = source.spec
         names = source.demo_names(filter_key)
         if not names:
             raise RobomimicFormatError(source.path, "no demos to convert", key=f"mask/{filter_key}" if filter_key else "data")
-        masks = source.masks_of()
-        replayer = StateReplayer(source)
-        fps = source.control_freq
-
-        output.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{output.name}.partial-", dir=output.parent))
-        dataset = None
+        dataset = LeRobotDataset.create(
+            repo_id,
+            fps=int(round(source.control_freq)),
+            features=dataset_features(spec),
+            root=root,
+            robot_type="panda" if spec.num_robots == 1 else "panda_bimanual",
+            use_videos=False,
+        )
+        loop_start = time.perf_counter()
         try:
-            dataset = LeRobotDataset.create(
-                repo_id,
-                fps=int(round(fps)),
-                features=dataset_features(spec),
-                root=staging / "dataset",
-                robot_type="panda" if spec.num_robots == 1 else "panda_bimanual",
-                use_videos=False,
-            )
-            episodes, skipped, frames, clipped = [], {}, 0, []
-            loop_start = time.perf_counter()
-            with _fast_episode_writing(dataset.features):
-                for name in tqdm(names, desc=f"converting {source.path.name}", unit="demo", disable=not progress):
-                    try:
-                        demo = source.read_demo(name)
-                        arrays = replayer.replay(demo)
-                    except RobomimicFormatError as err:
-                        if not skip_bad_demos:
-                            raise
-                        logger.warning("skipping demo: %s", err)
-                        skipped[name] = str(err)
-                        continue
-                    dataset.save_episode(episode_data=_episode_buffer(arrays, len(episodes), fps, spec.description))
-                    episodes.append(
-                        {
-                            "episode_index": len(episodes),
-                            "demo": name,
-                            "num_frames": demo.num_frames,
-                            "masks": sorted(k for k, v in masks.items() if name in v),
-                        }
-                    )
-                    frames += demo.num_frames
-                    clipped.append(arrays.clipped_fraction * demo.num_frames)
-            if not episodes:
-                raise RobomimicFormatError(source.path, "every demo was skipped: nothing to write")
-            dataset.finalize()
-            loop_seconds = time.perf_counter() - loop_start
-            write_topology(dataset.root, spec)
-            info = {
-                "source": str(source.path),
-                "env_args": source.env_args,
-                "filter_key": filter_key,
-                "control_freq": fps,
-                "joint_velocity_limit": JOINT_VELOCITY_LIMIT,
-                "episodes": episodes,
-                "skipped_demos": skipped,
-            }
-            (dataset.root / CONVERSION_INFO_FILE).write_text(json.dumps(info, indent=2))
-            report = ConversionReport(
-                output=str(output),
-                repo_id=repo_id,
-                task=spec.task,
-                num_episodes=len(episodes),
-                num_frames=frames,
-                skipped_demos=skipped,
-                clipped_fraction=float(sum(clipped) / max(frames, 1)),
-                seconds=time.perf_counter() - start,
-                loop_seconds=loop_seconds,
-            )
-            if verify:
-                from conversion.verify import verify_conversion
-
-                report.verify = verify_conversion(dataset.root, source, replayer, progress=progress).to_dict()
-            if output.exists():
-                shutil.rmtree(output)
-            (staging / "dataset").rename(output)
-        except BaseException:
-            if dataset is not None:
-                # Close LeRobot's open writers first: left to garbage collection they would flush their
-                # buffers into the staging directory after it has been removed.
-                with contextlib.suppress(Exception):
-                    dataset.finalize()
-            raise
+            written, replayer = _write_episodes(dataset, source, names, skip_bad_demos, progress)
         finally:
-            shutil.rmtree(staging, ignore_errors=True)
+            # Also on errors: LeRobot's open writers, left to garbage collection, would flush their buffers
+            # into the staging directory after it has been removed.
+            dataset.finalize()
+        loop_seconds = time.perf_counter() - loop_start
+        write_topology(root, spec)
+        info = {
+            "source": str(source.path),
+            "env_args": source.env_args,
+            "filter_key": filter_key,
+            "control_freq": source.control_freq,
+            "joint_velocity_limit": JOINT_VELOCITY_LIMIT,
+            "episodes": written.episodes,
+            "skipped_demos": written.skipped,
+        }
+        (root / CONVERSION_INFO_FILE).write_text(json.dumps(info, indent=2))
+        report = ConversionReport(
+            output=str(output),
+            repo_id=repo_id,
+            task=spec.task,
+            num_episodes=len(written.episodes),
+            num_frames=written.num_frames,
+            skipped_demos=written.skipped,
+            clipped_fraction=written.clipped_frames / max(written.num_frames, 1),
+            seconds=time.perf_counter() - start,
+            loop_seconds=loop_seconds,
+        )
+        if verify:
+            from conversion.verify import verify_conversion
+
+            report.verify = verify_conversion(root, source, replayer, progress=progress).to_dict()
     return report
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from lerobot_graphdiff.nn.graph import GraphStructure
+from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
 
 
 class EGCL(nn.Module):
@@ -78,3 +78,15 @@ class EGCL(nn.Module):
             shift = direction * self.coord_mlp(messages).unsqueeze(-1)  # (B, E, C, 3)
             x = x + graph.mask_nodes(graph.aggregate(shift))
         return h, x
+
+
+class GlobalContext(nn.Module):
+    """Virtual-node exchange: h_i <- h_i + phi(mean_k h_k). Invariant, and lets far-apart nodes agree within one
+    layer (e.g. on which mode of a multimodal action distribution the whole robot follows)."""
+
+    def __init__(self, hidden_dim: int):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, hidden_dim))
+
+    def forward(self, h: Tensor, graph: GraphStructure) -> Tensor:
+        return graph.mask_nodes(h + self.mlp(masked_mean_pool(h, graph.node_mask)).unsqueeze(1))

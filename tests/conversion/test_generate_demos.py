@@ -163,7 +163,9 @@ def test_noise_changes_the_arm_actions_only(tmp_path):
         actions = h5["data/demo_0/actions"][()]
     assert report.num_demos == 1
     assert np.all(np.isin(actions[:, 6], [-1.0, 1.0])), "gripper commands must stay noise-free"
-    assert np.std(np.diff(actions[:, :3], axis=0)) > 0.05, "arm actions look noise-free"
+    # A P-controller's actions are smooth (median |second difference| ~0.001); white noise of std 0.1 gives ~0.16.
+    roughness = np.median(np.abs(np.diff(actions[:, :6], n=2, axis=0)))
+    assert roughness > 0.05, f"arm actions look noise-free (median |2nd diff| {roughness:.4f})"
 
 
 def test_failing_expert_raises_and_leaves_no_file(tmp_path):

@@ -19,14 +19,28 @@ from lerobot.policies.utils import populate_queues
 from torch import Tensor, nn
 
 from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS, read_topology
-from lerobot_graphdiff.nn import EGCL, DiffusionStepEncoder, FiLM, GraphEncoder, GraphEncoding, GraphStructure, apply_film
+from lerobot_graphdiff.nn import (
+    EGCL,
+    DiffusionStepEncoder,
+    FiLM,
+    GlobalContext,
+    GraphEncoder,
+    GraphEncoding,
+    GraphStructure,
+    apply_film,
+)
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 
 ACTION_IS_PAD = "action_is_pad"
 
 
 class GraphNoisePredictor(nn.Module):
-    """EGNN predicting each node's noise (or clean trajectory) (B, N, H) from its noisy trajectory."""
+    """EGNN predicting each node's noise (or clean trajectory) (B, N, H) from its noisy trajectory.
+
+    Each layer: FiLM (per graph) -> global context exchange (virtual node) -> EGCL. Without the global
+    exchange, nodes more than L hops apart cannot agree on one action mode (measured: the multimodality
+    toy gave incoherent per-joint modes in ~45 % of the samples).
+    """
 
     def __init__(self, horizon: int, hidden_dim: int, num_layers: int, num_edge_types: int, edge_dim: int, num_coord_channels: int):
         super().__init__()
@@ -38,6 +52,7 @@ class GraphNoisePredictor(nn.Module):
         self.layers = nn.ModuleList(
             EGCL(hidden_dim, edge_dim, num_coord_channels, update_coords=False) for _ in range(num_layers)
         )
+        self.global_context = nn.ModuleList(GlobalContext(hidden_dim) for _ in range(num_layers))
         self.head = nn.Sequential(nn.Linear(hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, horizon))
 
     def forward(
@@ -45,9 +60,9 @@ class GraphNoisePredictor(nn.Module):
     ) -> Tensor:
         h = self.input_mlp(torch.cat([noisy, encoding.nodes], dim=-1))
         edge_attr = self.edge_type_embedding(edge_type)
-        for index, layer in enumerate(self.layers):
+        for index, (layer, context) in enumerate(zip(self.layers, self.global_context, strict=True)):
             h = apply_film(h, *film.layer(index))
-            h, _ = layer(h, encoding.coords, edge_attr, graph)
+            h, _ = layer(context(h, graph), encoding.coords, edge_attr, graph)
         return self.head(h)
 
 

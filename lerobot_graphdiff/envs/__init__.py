@@ -1,0 +1,1 @@
+"""The project's LeRobot env type ``robosuite``. Importing ``configuration_robosuite`` registers it."""

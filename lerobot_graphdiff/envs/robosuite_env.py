@@ -1,0 +1,277 @@
+"""A gymnasium env around a robosuite task, observed through the project's scene graph.
+
+Observations are built only by :class:`~lerobot_graphdiff.graph.scene.SceneGraphReader`, the code the converter
+uses, and are keyed so that LeRobot's ``preprocess_observation`` turns them into exactly the dataset's columns
+(``agent_pos`` -> ``observation.state``, ``environment_state`` -> ``observation.environment_state``,
+``graph.node_positions`` -> ``observation.graph.node_positions``, ...). Actions are the dataset's action
+vector, which is robosuite's JOINT_VELOCITY(+GRIP) action (see :func:`to_robosuite_action`).
+
+An episode ends with ``terminated`` on success or when the simulation goes unstable (``info["sim_unstable"]``,
+counted as a failure), and with ``truncated`` after ``episode_length`` steps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
+from lerobot_graphdiff.graph.scene import SceneGraphReader, SceneObservation
+from lerobot_graphdiff.graph.spec import NODE_FEATURE_DIM, TaskGraphSpec, get_task_spec
+from lerobot_graphdiff.sim.make import CONTROL_FREQ, JOINT_VELOCITY, make_task_env
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering; read when robosuite is imported
+
+logger = logging.getLogger(__name__)
+
+# robomimic's rollout horizons.
+DEFAULT_EPISODE_LENGTHS = {"Lift": 400, "NutAssemblySquare": 400, "TwoArmTransport": 700}
+
+# Raw env keys that LeRobot's preprocess_observation renames specially; any other key `k` becomes `observation.k`.
+_SPECIAL_RAW_KEYS = {OBS_STATE: "agent_pos", OBS_ENV_STATE: "environment_state"}
+_OBS_PREFIX = "observation."
+
+# MuJoCo warnings that mean the state or the control went non-finite or huge. On BADQACC MuJoCo silently resets
+# the data to the model's reference pose, so the warning counter is the only trace it leaves.
+_UNSTABLE_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC", "mjWARN_BADCTRL")
+
+# The robosuite model (object sizes, ...) is sampled once per env under this seed, so that every env instance
+# has the same model and an episode's initial state depends on its seed only (see RobosuiteGraphEnv.reset).
+MODEL_SEED = 0
+
+
+def raw_observation_key(feature_key: str) -> str:
+    """The env observation key that LeRobot's ``preprocess_observation`` maps to dataset column ``feature_key``."""
+    if feature_key in _SPECIAL_RAW_KEYS:
+        return _SPECIAL_RAW_KEYS[feature_key]
+    if not feature_key.startswith(_OBS_PREFIX):
+        raise ValueError(f"{feature_key!r} is not an observation column (expected an '{_OBS_PREFIX}*' key)")
+    return feature_key.removeprefix(_OBS_PREFIX)
+
+
+def raw_observation(obs: SceneObservation) -> dict[str, np.ndarray]:
+    """A scene reading as the env's observation dict (float32 arrays)."""
+    return {
+        "agent_pos": obs.state,
+        "environment_state": obs.environment_state,
+        "graph.node_positions": obs.node_positions,
+        "graph.node_features": obs.node_features,
+    }
+
+
+def to_robosuite_action(action: np.ndarray, spec: TaskGraphSpec) -> np.ndarray:
+    """Policy / dataset action -> the action vector robosuite's JOINT_VELOCITY(+GRIP) controllers take.
+
+    The mapping is the identity on the layout: per robot 7 joint velocities / JOINT_VELOCITY_LIMIT and the
+    gripper command, all in [-1, 1], which the controller scales by JOINT_VELOCITY_LIMIT rad/s (the converter's
+    labels are joint speeds divided by the same limit). Values are clipped to [-1, 1] as robosuite would.
+    """
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape != (spec.action_dim,):
+        raise ValueError(f"{spec.task}: expected an action of shape ({spec.action_dim},), got {action.shape}")
+    return np.clip(action, -1.0, 1.0)
+
+
+@contextlib.contextmanager
+def _global_numpy_seed(seed: int):
+    """robosuite samples placements, robot init noise and object sizes from np.random's global state."""
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(saved)
+
+
+def _unstable_warning_count(sim) -> int:
+    import mujoco
+
+    return sum(int(sim.data.warning[int(getattr(mujoco.mjtWarning, name))].number) for name in _UNSTABLE_WARNINGS)
+
+
+class RobosuiteGraphEnv(gym.Env):
+    """One robosuite task (JOINT_VELOCITY control, CONTROL_FREQ Hz) as a gymnasium env with graph observations.
+
+    The robosuite env is built on the first ``reset()`` (inside a vector-env worker, so every worker owns its
+    EGL context). ``reset(seed=s)`` gives the same initial state for the same ``s`` in any instance.
+    ``render()`` returns an upright uint8 (H, W, 3) frame of ``camera_name``.
+
+    Args:
+        task: robosuite task name with a graph spec (Lift, NutAssemblySquare, TwoArmTransport).
+        episode_length: steps before ``truncated`` (default: robomimic's horizon for the task).
+        render_mode: "rgb_array", or None for no offscreen renderer (``render()`` then raises).
+        camera_name, visualization_width, visualization_height: the rendered view.
+        render_reflection, render_skybox: MuJoCo render flags (off: ~4x faster rendering on a CPU).
+        hard_reset: reload the model on every reset (re-samples object sizes; ~0.3 s, ~2.7 s with a renderer)
+            instead of robosuite's soft reset (re-samples placements and robot init noise only, a few ms).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_FREQ}
+
+    def __init__(
+        self,
+        task: str = "Lift",
+        episode_length: int | None = None,
+        render_mode: str | None = "rgb_array",
+        camera_name: str = "frontview",
+        visualization_width: int = 256,
+        visualization_height: int = 256,
+        render_reflection: bool = False,
+        render_skybox: bool = False,
+        hard_reset: bool = False,
+    ):
+        super().__init__()
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        self.graph_spec = get_task_spec(task)
+        self.task = task
+        self.task_description = self.graph_spec.description
+        self._max_episode_steps = int(episode_length or DEFAULT_EPISODE_LENGTHS[task])
+        if self._max_episode_steps <= 0:
+            raise ValueError(f"episode_length must be positive, got {episode_length}")
+        self.render_mode = render_mode
+        self.camera_name = camera_name
+        self.visualization_width = visualization_width
+        self.visualization_height = visualization_height
+        self.render_reflection = render_reflection
+        self.render_skybox = render_skybox
+        self.hard_reset = hard_reset
+
+        spec = self.graph_spec
+        box = lambda *shape: spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)  # noqa: E731
+        self.observation_space = spaces.Dict(
+            {
+                "agent_pos": box(spec.state_dim),
+                "environment_state": box(spec.env_state_dim),
+                "graph.node_positions": box(spec.num_nodes, 3),
+                "graph.node_features": box(spec.num_nodes, NODE_FEATURE_DIM),
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(spec.action_dim,), dtype=np.float32)
+
+        self._env = None  # the robosuite env
+        self._reader: SceneGraphReader | None = None
+        self._reader_sim = None  # the MjSim the reader and render flags were set up for
+        self._elapsed_steps = 0
+        self._last_obs: dict[str, np.ndarray] | None = None
+
+    # --- robosuite -----------------------------------------------------------------------------------------
+    @property
+    def robosuite_env(self):
+        """The wrapped robosuite env (built on first use)."""
+        if self._env is None:
+            with _global_numpy_seed(MODEL_SEED):
+                self._env = make_task_env(
+                    self.task, JOINT_VELOCITY, render=self.render_mode is not None, hard_reset=self.hard_reset
+                )
+        return self._env
+
+    @property
+    def sim(self):
+        return self.robosuite_env.sim
+
+    def _sync_with_sim(self) -> None:
+        """Rebuild the reader and render flags when robosuite replaced its sim (hard reset, model reload)."""
+        sim = self.sim
+        if sim is self._reader_sim:
+            return
+        self._reader = SceneGraphReader(self.graph_spec, sim)
+        context = getattr(sim, "_render_context_offscreen", None)
+        if context is not None:
+            import mujoco
+
+            context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.render_reflection)
+            context.scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = int(self.render_skybox)
+        self._reader_sim = sim
+
+    def observation(self) -> dict[str, np.ndarray]:
+        """The observation of the sim's current state (runs ``sim.forward()`` first, as the converter does)."""
+        self._sync_with_sim()
+        self.sim.forward()
+        return raw_observation(self._reader.read(self.sim))
+
+    def is_success(self) -> bool:
+        """The task's own success check on the current state."""
+        return bool(self.robosuite_env._check_success())
+
+    # --- gymnasium -----------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode; the initial state is drawn from this env's generator (reseeded by ``seed``)."""
+        super().reset(seed=seed)
+        episode_seed = int(self.np_random.integers(2**32))
+        env = self.robosuite_env
+        with _global_numpy_seed(episode_seed):
+            env.reset()
+        return self._begin_episode()
+
+    def reset_to_state(self, state: np.ndarray, model_xml: str | None = None):
+        """Start an episode from a flattened MuJoCo state (robomimic's ``states[t]``).
+
+        With ``model_xml`` (a robomimic ``model_file``) the sim is first reloaded from that model, which also
+        resets the controllers: use it to reproduce a demo's physics exactly.
+        """
+        env = self.robosuite_env
+        if model_xml is not None:
+            env.reset_from_xml_string(env.edit_model_xml(model_xml))
+        expected = 1 + env.sim.model.nq + env.sim.model.nv
+        if np.shape(state) != (expected,):
+            raise ValueError(f"{self.task}: a flattened state has {expected} entries, got shape {np.shape(state)}")
+        env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
+        return self._begin_episode()
+
+    def _begin_episode(self):
+        self._elapsed_steps = 0
+        self._last_obs = self.observation()
+        return self._last_obs, {"is_success": self.is_success(), "sim_unstable": False}
+
+    def step(self, action):
+        if self._last_obs is None:
+            raise RuntimeError("step() called before reset()")
+        self._elapsed_steps += 1
+        truncated = self._elapsed_steps >= self._max_episode_steps
+        action = np.asarray(action, dtype=np.float64)
+        problem, reward = None, 0.0
+        if not np.all(np.isfinite(action)):
+            problem = f"non-finite action {action.tolist()}"
+        else:
+            sim = self.sim
+            warnings_before = _unstable_warning_count(sim)
+            try:
+                _, reward, _, _ = self.robosuite_env.step(to_robosuite_action(action, self.graph_spec))
+            except Exception as err:  # noqa: BLE001 - any failure inside robosuite ends only this episode
+                problem = f"robosuite raised {type(err).__name__}: {err}"
+            else:
+                if _unstable_warning_count(sim) > warnings_before:
+                    problem = "MuJoCo reported a non-finite or huge qpos/qvel/qacc/ctrl"
+                elif not (np.all(np.isfinite(sim.data.qpos)) and np.all(np.isfinite(sim.data.qvel))):
+                    problem = "non-finite qpos/qvel"
+        obs = None
+        if problem is None:
+            obs = self.observation()
+            if not all(np.all(np.isfinite(v)) for v in obs.values()):
+                problem = "non-finite observation"
+        if problem is not None:
+            logger.warning("%s: simulation unstable at step %d (%s): episode ends as a failure",
+                           self.task, self._elapsed_steps, problem)
+            # The last valid observation stands in for the broken state, so a policy never sees NaN.
+            return self._last_obs, 0.0, True, truncated, {"is_success": False, "sim_unstable": True}
+        success = self.is_success()
+        self._last_obs = obs
+        return obs, float(reward), success, truncated, {"is_success": success, "sim_unstable": False}
+
+    def render(self):
+        if self.render_mode is None:
+            raise RuntimeError(f"{self.task}: render() needs render_mode='rgb_array'")
+        self._sync_with_sim()
+        frame = self.sim.render(self.visualization_width, self.visualization_height, camera_name=self.camera_name)
+        return np.ascontiguousarray(frame[::-1])  # OpenGL rows start at the bottom
+
+    def close(self):
+        if self._env is not None:
+            self._env.close()
+        self._env = self._reader = self._reader_sim = self._last_obs = None
