@@ -24,6 +24,7 @@ from conversion.replay import EpisodeArrays, StateReplayer
 from conversion.robomimic_reader import RobomimicFile, RobomimicFormatError
 from lerobot_graphdiff.graph.features import (
     ACTION,
+    CONVERSION_INFO_FILE,
     OBS_ENV_STATE,
     OBS_NODE_FEATURES,
     OBS_NODE_POSITIONS,
@@ -34,8 +35,6 @@ from lerobot_graphdiff.graph.features import (
 from lerobot_graphdiff.sim.joint_velocity import JOINT_VELOCITY_LIMIT
 
 logger = logging.getLogger(__name__)
-
-CONVERSION_INFO_FILE = "meta/graphdiff_conversion.json"
 
 
 @dataclass
@@ -86,7 +85,9 @@ def _fast_episode_writing(features: dict):
     import datasets
     from lerobot.datasets import dataset_writer
 
-    if any(ft["dtype"] in ("image", "video") for ft in features.values()) or not hasattr(dataset_writer, "embed_images"):
+    if any(ft["dtype"] in ("image", "video") for ft in features.values()) or not hasattr(
+        dataset_writer, "embed_images"
+    ):
         yield
         return
     original, caching = dataset_writer.embed_images, datasets.is_caching_enabled()
@@ -148,9 +149,13 @@ def _write_episodes(dataset, source: RobomimicFile, names: list[str], skip_bad_d
                 out.skipped[name] = str(err)
                 continue
             index = len(out.episodes)
-            dataset.save_episode(episode_data=_episode_buffer(arrays, index, source.control_freq, source.spec.description))
+            dataset.save_episode(
+                episode_data=_episode_buffer(arrays, index, source.control_freq, source.spec.description)
+            )
             in_masks = sorted(k for k, v in masks.items() if name in v)
-            out.episodes.append({"episode_index": index, "demo": name, "num_frames": demo.num_frames, "masks": in_masks})
+            out.episodes.append(
+                {"episode_index": index, "demo": name, "num_frames": demo.num_frames, "masks": in_masks}
+            )
             out.num_frames += demo.num_frames
             out.clipped_frames += arrays.clipped_fraction * demo.num_frames
     if not out.episodes:
@@ -184,7 +189,9 @@ def convert_robomimic_file(
         spec = source.spec
         names = source.demo_names(filter_key)
         if not names:
-            raise RobomimicFormatError(source.path, "no demos to convert", key=f"mask/{filter_key}" if filter_key else "data")
+            raise RobomimicFormatError(
+                source.path, "no demos to convert", key=f"mask/{filter_key}" if filter_key else "data"
+            )
         dataset = LeRobotDataset.create(
             repo_id,
             fps=int(round(source.control_freq)),

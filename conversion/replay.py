@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from conversion.robomimic_reader import RobomimicDemo, RobomimicFormatError, RobomimicFile
+from conversion.robomimic_reader import RobomimicDemo, RobomimicFile, RobomimicFormatError
 from lerobot_graphdiff.graph.scene import SceneGraphReader
 from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROBOT
 from lerobot_graphdiff.sim.joint_velocity import JOINT_VELOCITY_LIMIT

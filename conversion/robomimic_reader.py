@@ -105,12 +105,16 @@ class RobomimicFile:
             if masks is None or filter_key not in masks:
                 available = sorted(masks.keys()) if masks is not None else []
                 raise RobomimicFormatError(
-                    self.path, f"no filter key {filter_key!r} (available: {available or 'none'})", key=f"mask/{filter_key}"
+                    self.path,
+                    f"no filter key {filter_key!r} (available: {available or 'none'})",
+                    key=f"mask/{filter_key}",
                 )
             names = [n.decode() if isinstance(n, bytes) else str(n) for n in masks[filter_key][()]]
             missing = [n for n in names if n not in self._h5["data"]]
             if missing:
-                raise RobomimicFormatError(self.path, f"mask lists demos that do not exist: {missing}", key=f"mask/{filter_key}")
+                raise RobomimicFormatError(
+                    self.path, f"mask lists demos that do not exist: {missing}", key=f"mask/{filter_key}"
+                )
         return sorted(names, key=_demo_sort_key)
 
     def masks_of(self) -> dict[str, list[str]]:
@@ -132,7 +136,9 @@ class RobomimicFile:
             arrays[key] = np.asarray(group[key][()], dtype=np.float64)
         states, actions = arrays["states"], arrays["actions"]
         if states.ndim != 2 or len(states) == 0:
-            raise RobomimicFormatError(self.path, f"zero-length or malformed demo (states shape {states.shape})", demo=name, key="states")
+            raise RobomimicFormatError(
+                self.path, f"zero-length or malformed demo (states shape {states.shape})", demo=name, key="states"
+            )
         if len(actions) != len(states):
             raise RobomimicFormatError(
                 self.path, f"{len(actions)} actions for {len(states)} states", demo=name, key="actions"
@@ -147,11 +153,15 @@ class RobomimicFile:
             for key, dset in group[prefix].items():
                 value = np.asarray(dset[()])
                 if np.issubdtype(value.dtype, np.floating) and not np.isfinite(value).all():
-                    raise RobomimicFormatError(self.path, "non-finite values (NaN/inf)", demo=name, key=f"{prefix}/{key}")
+                    raise RobomimicFormatError(
+                        self.path, "non-finite values (NaN/inf)", demo=name, key=f"{prefix}/{key}"
+                    )
                 if prefix == "next_obs":
                     next_obs[key] = value
         for key, value in arrays.items():
             if not np.isfinite(value).all():
                 bad = int(np.argwhere(~np.isfinite(value))[0, 0])
-                raise RobomimicFormatError(self.path, f"non-finite values (NaN/inf) from step {bad}", demo=name, key=key)
+                raise RobomimicFormatError(
+                    self.path, f"non-finite values (NaN/inf) from step {bad}", demo=name, key=key
+                )
         return RobomimicDemo(name, states, actions, str(model_file), next_obs)

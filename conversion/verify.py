@@ -6,6 +6,7 @@ the demo closely enough to succeed at the task, like the original OSC demo did.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from tqdm import tqdm
 
 from conversion.replay import StateReplayer
 from conversion.robomimic_reader import RobomimicFile
-from lerobot_graphdiff.graph.features import ACTION
+from lerobot_graphdiff.graph.features import ACTION, CONVERSION_INFO_FILE
 from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROBOT
 
 
@@ -39,7 +40,10 @@ class VerifyReport:
 def _episode_actions(root: Path) -> dict[int, np.ndarray]:
     import pyarrow.parquet as pq
 
-    tables = [pq.read_table(p, columns=["episode_index", "frame_index", ACTION]) for p in sorted(root.glob("data/*/*.parquet"))]
+    tables = [
+        pq.read_table(p, columns=["episode_index", "frame_index", ACTION])
+        for p in sorted(root.glob("data/*/*.parquet"))
+    ]
     out: dict[int, list] = {}
     for table in tables:
         episodes = table["episode_index"].to_numpy()
@@ -71,11 +75,11 @@ def replay_actions(replayer: StateReplayer, demo, actions: np.ndarray) -> tuple[
     return success, np.asarray(qpos)
 
 
-def verify_conversion(root: Path, source: RobomimicFile, replayer: StateReplayer, progress: bool = True) -> VerifyReport:
+def verify_conversion(
+    root: Path, source: RobomimicFile, replayer: StateReplayer, progress: bool = True
+) -> VerifyReport:
     """Replay every episode of the dataset at ``root`` (converted from ``source``) and measure it."""
-    import json
-
-    info = json.loads((Path(root) / "meta/graphdiff_conversion.json").read_text())
+    info = json.loads((Path(root) / CONVERSION_INFO_FILE).read_text())
     actions_by_episode = _episode_actions(Path(root))
     spec = replayer.spec
     per_episode, errors = [], []
@@ -83,12 +87,19 @@ def verify_conversion(root: Path, source: RobomimicFile, replayer: StateReplayer
         demo = source.read_demo(ep["demo"])
         actions = actions_by_episode[ep["episode_index"]]
         success, qpos = replay_actions(replayer, demo, actions)
-        demo_q = demo.states[:, 1:][:, replayer.reader.robot_qpos_indices].reshape(len(demo.states), spec.num_robots, -1)
+        demo_q = demo.states[:, 1:][:, replayer.reader.robot_qpos_indices].reshape(
+            len(demo.states), spec.num_robots, -1
+        )
         demo_q = demo_q[:, :, :ARM_JOINTS_PER_ROBOT].reshape(len(demo.states), -1)
         err = np.abs(qpos[:-1] - demo_q[1:]) if len(qpos) > 1 else np.zeros((1, demo_q.shape[1]))
         errors.append(err.ravel())
         per_episode.append(
-            {"demo": ep["demo"], "success": success, "mean_tracking_error": float(err.mean()), "max_tracking_error": float(err.max())}
+            {
+                "demo": ep["demo"],
+                "success": success,
+                "mean_tracking_error": float(err.mean()),
+                "max_tracking_error": float(err.max()),
+            }
         )
     all_err = np.concatenate(errors)
     return VerifyReport(

@@ -35,7 +35,9 @@ class JobSize:
     policy_overrides: tuple[str, ...] = ()
 
 
-FULL = JobSize(num_demos=100, train_steps=6000, batch_size=64, eval_episodes=50, eval_batch_size=10, episode_length=None)
+FULL = JobSize(
+    num_demos=100, train_steps=6000, batch_size=64, eval_episodes=50, eval_batch_size=10, episode_length=None
+)
 QUICK = JobSize(
     num_demos=4,
     train_steps=4,
@@ -168,16 +170,14 @@ def main(argv: list[str] | None = None) -> int:
 def _chunk_latency_ms(checkpoint: Path, repeats: int = 10) -> float:
     """Median wall time of one ``predict_action_chunk`` on a dataset-shaped observation."""
     import torch
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class
 
     import lerobot_graphdiff  # noqa: F401  registers the policy types
-    from lerobot.policies.factory import get_policy_class
-    from lerobot.configs.policies import PreTrainedConfig
 
     cfg = PreTrainedConfig.from_pretrained(checkpoint)
     policy = get_policy_class(cfg.type).from_pretrained(checkpoint).eval()
-    batch = {
-        key: torch.zeros(1, cfg.n_obs_steps, *feature.shape) for key, feature in cfg.input_features.items()
-    }
+    batch = {key: torch.zeros(1, cfg.n_obs_steps, *feature.shape) for key, feature in cfg.input_features.items()}
     times = []
     with torch.no_grad():
         for _ in range(repeats + 1):

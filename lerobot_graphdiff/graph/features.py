@@ -8,7 +8,8 @@ A converted dataset has, per frame:
 - ``observation.graph.node_features`` (N, F): node features (layout in :mod:`.spec`);
 - ``action`` (num_robots * 8): joint velocities / JOINT_VELOCITY_LIMIT in [-1, 1] + gripper command in [-1, 1].
 
-and ``meta/graph_topology.json``, the task's :meth:`TaskGraphSpec.to_dict`.
+and ``meta/graph_topology.json``, the task's :meth:`TaskGraphSpec.to_dict`, and
+``meta/graphdiff_conversion.json``, the source demo and robomimic masks of every episode.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ OBS_NODE_FEATURES = "observation.graph.node_features"
 ACTION = "action"
 
 TOPOLOGY_FILE = "meta/graph_topology.json"
+# Written by graphdiff-convert: source file, demo and robomimic masks of every episode (train/valid split).
+CONVERSION_INFO_FILE = "meta/graphdiff_conversion.json"
 
 
 def dataset_features(spec: TaskGraphSpec) -> dict:

@@ -72,7 +72,9 @@ class SceneGraphReader:
                 raise ValueError(f"{spec.task}: the sim has no {obj.element} {obj.mujoco_name!r}") from err
         n_robot_nodes = len(joint_ids)
         self._is_link = np.zeros(n_robot_nodes, dtype=bool)
-        self._is_link[(np.arange(n_robot_nodes) % (ARM_JOINTS_PER_ROBOT + FINGERS_PER_ROBOT)) < ARM_JOINTS_PER_ROBOT] = True
+        self._is_link[
+            (np.arange(n_robot_nodes) % (ARM_JOINTS_PER_ROBOT + FINGERS_PER_ROBOT)) < ARM_JOINTS_PER_ROBOT
+        ] = True
 
     @property
     def robot_qpos_indices(self) -> np.ndarray:

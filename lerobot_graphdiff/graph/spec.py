@@ -204,7 +204,11 @@ _SPECS = {
     for spec in (
         TaskGraphSpec("Lift", "lift the cube", ("Panda",), (ObjectNode("cube", "body", "cube_main"),)),
         TaskGraphSpec(
-            "NutAssemblySquare", "fit the square nut onto the square peg", ("Panda",), (ObjectNode("square_nut", "body", "SquareNut_main"),)),
+            "NutAssemblySquare",
+            "fit the square nut onto the square peg",
+            ("Panda",),
+            (ObjectNode("square_nut", "body", "SquareNut_main"),),
+        ),
         TaskGraphSpec(
             "TwoArmTransport",
             "move the payload into the target bin and the trash into the trash bin",

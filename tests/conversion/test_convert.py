@@ -8,11 +8,12 @@ import h5py
 import numpy as np
 import pytest
 
-from conversion.convert import CONVERSION_INFO_FILE, convert_robomimic_file
+from conversion.convert import convert_robomimic_file
 from conversion.replay import StateReplayer
 from conversion.robomimic_reader import RobomimicFile
 from lerobot_graphdiff.graph.features import (
     ACTION,
+    CONVERSION_INFO_FILE,
     OBS_ENV_STATE,
     OBS_NODE_FEATURES,
     OBS_NODE_POSITIONS,
@@ -70,7 +71,7 @@ def test_positions_equal_an_exact_replay_of_the_states(dataset, lift_demo_file):
         for ep, name in enumerate(source.demo_names()):
             demo = source.read_demo(name)
             replayer.load_model(demo.model_file, force=True)
-            stored = dataset.hf_dataset.filter(lambda e: e == ep, input_columns="episode_index")
+            stored = dataset.hf_dataset.filter(lambda e, ep=ep: e == ep, input_columns="episode_index")
             for t in (0, demo.num_frames // 2, demo.num_frames - 1):
                 replayer.set_state(demo, t)
                 graph = replayer.reader.read(replayer.env.sim)
@@ -111,7 +112,17 @@ def test_existing_output_needs_overwrite(tmp_path, lift_demo_file):
 def test_cli_prints_throughput_and_dataset(tmp_path, lift_demo_file):
     out = tmp_path / "cli"
     proc = subprocess.run(
-        [sys.executable, "-m", "conversion.convert", "--input", str(lift_demo_file), "--output", str(out), "--filter-key", "valid"],
+        [
+            sys.executable,
+            "-m",
+            "conversion.convert",
+            "--input",
+            str(lift_demo_file),
+            "--output",
+            str(out),
+            "--filter-key",
+            "valid",
+        ],
         capture_output=True,
         text=True,
         timeout=300,

@@ -8,7 +8,13 @@ from lerobot_graphdiff.graph.scene import SceneGraphReader
 from lerobot_graphdiff.graph.spec import TASKS, get_task_spec
 from lerobot_graphdiff.sim.make import make_task_env
 
-OBJECT_OBS = {"cube": "cube", "square_nut": "SquareNut", "payload": "payload", "trash": "trash", "lid_handle": "lid_handle"}
+OBJECT_OBS = {
+    "cube": "cube",
+    "square_nut": "SquareNut",
+    "payload": "payload",
+    "trash": "trash",
+    "lid_handle": "lid_handle",
+}
 
 
 @pytest.fixture(scope="module", params=TASKS)

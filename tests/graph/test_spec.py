@@ -4,7 +4,9 @@ import pytest
 from lerobot_graphdiff.graph.spec import TASKS, EdgeType, NodeType, get_task_spec
 
 
-@pytest.mark.parametrize("task, nodes, action_dim", [("Lift", 10, 8), ("NutAssemblySquare", 10, 8), ("TwoArmTransport", 21, 16)])
+@pytest.mark.parametrize(
+    "task, nodes, action_dim", [("Lift", 10, 8), ("NutAssemblySquare", 10, 8), ("TwoArmTransport", 21, 16)]
+)
 def test_node_counts_and_dims(task, nodes, action_dim):
     spec = get_task_spec(task)
     assert spec.num_nodes == nodes == len(spec.node_names) == len(spec.node_types)

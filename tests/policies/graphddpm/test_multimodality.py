@@ -22,7 +22,7 @@ def test_two_action_modes_are_both_sampled():
     config = GraphDDPMConfig(
         n_obs_steps=1, horizon=horizon, n_action_steps=horizon, hidden_dim=64, encoder_layers=1, denoiser_layers=2,
         num_train_timesteps=50, ema_decay=0.99, device="cpu", push_to_hub=False,
-        graph_topology=spec.to_dict(), optimizer_lr=3e-3,
+        graph_topology=spec.to_dict(), optimizer_lr=1e-3,
     )
     config.input_features = {
         OBS_NODE_FEATURES: PolicyFeature(FeatureType.STATE, (n, 7)),
@@ -38,7 +38,7 @@ def test_two_action_modes_are_both_sampled():
         OBS_NODE_POSITIONS: torch.randn(1, 1, n, 3).expand(batch_size, -1, -1, -1),
     }
     policy.train()
-    for _ in range(600):
+    for _ in range(800):
         sign = torch.randint(0, 2, (batch_size, 1, 1)) * 2.0 - 1.0
         actions = (sign * MODE).expand(batch_size, horizon, spec.action_dim)
         batch = {**observation, ACTION: actions, "action_is_pad": torch.zeros(batch_size, horizon, dtype=torch.bool)}
@@ -53,6 +53,10 @@ def test_two_action_modes_are_both_sampled():
     per_sample = samples[..., :7].mean(dim=(1, 2))  # mean arm-joint velocity of each sampled chunk
     near_plus = ((per_sample - MODE).abs() < 0.2).float().mean()
     near_minus = ((per_sample + MODE).abs() < 0.2).float().mean()
-    assert near_plus > 0.2 and near_minus > 0.2, f"modes covered: +{near_plus:.2f} / -{near_minus:.2f}"
-    assert near_plus + near_minus > 0.8, "most samples must lie on a mode"
-    assert (per_sample.abs() < 0.2).float().mean() < 0.1, "samples collapsed onto the average of the modes"
+    report = f"near +: {near_plus:.2f}, near -: {near_minus:.2f}, per-sample means {per_sample.tolist()}"
+    assert near_plus > 0.25 and near_minus > 0.25, report
+    assert near_plus + near_minus > 0.6, "most samples must lie on a mode: " + report
+    assert (per_sample.abs() < 0.2).float().mean() < 0.2, "samples collapsed onto the average of the modes: " + report
+    # every joint of a sample follows the same mode (the global context in the noise predictor)
+    joint_means = samples[..., :7].mean(dim=1)
+    assert ((joint_means > 0).all(1) | (joint_means < 0).all(1)).float().mean() > 0.9

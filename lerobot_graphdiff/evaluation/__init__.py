@@ -1,0 +1,1 @@
+"""Offline evaluation of trained policies on held-out episodes."""

@@ -1,0 +1,167 @@
+"""The thesis' trajectory metrics, computed on held-out episodes for any LeRobot policy checkpoint.
+
+For each evaluation window (every ``stride``-th frame of every held-out episode) the policy samples
+``num_samples`` action chunks from the same observation; with ``a`` the dataset's actions from that frame on
+and ``â_k`` sample k (both in dataset units, i.e. after the policy's postprocessor):
+
+- ``mse``: mean over windows, samples, steps and action dims of (â_k - a)²;
+- ``sigma_e``: standard deviation over windows and samples of the per-sample MSE (how much the error varies);
+- ``waypoint_variance``: variance over the samples of each waypoint â_k[h, d], averaged over h, d and
+  windows — zero for a deterministic policy, large for a multi-modal one;
+- ``smoothness``: total variation of the commanded velocities, mean |â[h+1] - â[h]| summed over action dims
+  (``smoothness_ground_truth`` is the same for the demos, for scale);
+- ``inference_ms``: median wall time of one ``predict_action_chunk`` call for a single observation.
+
+Held-out episodes are those converted from robomimic's ``mask/valid`` demos (recorded by graphdiff-convert);
+training windows are never used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot_graphdiff.graph.features import CONVERSION_INFO_FILE
+
+
+@dataclass
+class TrajectoryMetrics:
+    """Metric values (see module docstring) and what they were computed on."""
+
+    mse: float
+    sigma_e: float
+    waypoint_variance: float
+    smoothness: float
+    smoothness_ground_truth: float
+    inference_ms: float
+    num_episodes: int
+    num_windows: int
+    num_samples: int
+
+
+def held_out_episodes(root: Path, split: str = "valid") -> list[int]:
+    """Episode indices whose source demo is in robomimic's ``mask/<split>``."""
+    path = Path(root) / CONVERSION_INFO_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: held-out episodes are only known for graphdiff-convert datasets")
+    episodes = [e["episode_index"] for e in json.loads(path.read_text())["episodes"] if split in e["masks"]]
+    if not episodes:
+        raise ValueError(f"{root}: no episode comes from a demo in mask/{split}")
+    return episodes
+
+
+def load_policy(checkpoint: str | Path, device: str = "cpu"):
+    """(policy, preprocessor, postprocessor) of a saved LeRobot checkpoint (``pretrained_model`` dir)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    import lerobot_graphdiff  # noqa: F401  registers this project's policy types
+
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    cfg.device = device
+    policy = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).to(device).eval()
+    overrides = {"device_processor": {"device": device}}
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(checkpoint), preprocessor_overrides=overrides)
+    return policy, pre, post
+
+
+def _observation_batch(item: dict, keys: list[str], repeats: int) -> dict:
+    return {k: item[k].unsqueeze(0).repeat(repeats, *([1] * item[k].dim())) for k in keys}
+
+
+def evaluate_trajectory_metrics(
+    checkpoint: str | Path,
+    root: str | Path,
+    repo_id: str | None = None,
+    split: str = "valid",
+    num_samples: int = 8,
+    stride: int = 10,
+    seed: int = 0,
+    device: str = "cpu",
+) -> TrajectoryMetrics:
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    root = Path(root)
+    repo_id = repo_id or f"local/{root.name}"
+    policy, pre, post = load_policy(checkpoint, device)
+    episodes = held_out_episodes(root, split)
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    delta = resolve_delta_timestamps(policy.config, meta) or {}
+    delta.pop("action", None)  # ground truth is read per window below, aligned with the returned chunk
+    dataset = LeRobotDataset(repo_id, root=root, episodes=episodes, delta_timestamps=delta or None)
+    obs_keys = list(policy.config.input_features)
+    actions = np.stack(dataset.hf_dataset.with_format("numpy")["action"]).astype(np.float64)
+    episode_of = np.asarray(dataset.hf_dataset["episode_index"])
+
+    torch.manual_seed(seed)
+    errors, variances, smooth, smooth_gt, times = [], [], [], [], []
+    for ep in episodes:
+        rows = np.flatnonzero(episode_of == ep)
+        for offset in range(0, len(rows), stride):
+            item = dataset[int(rows[offset])]
+            policy.reset()
+            single = pre(_observation_batch(item, obs_keys, 1))
+            with torch.no_grad():
+                t0 = time.perf_counter()
+                policy.predict_action_chunk(single)
+                times.append(time.perf_counter() - t0)
+                policy.reset()
+                chunk = post(policy.predict_action_chunk(pre(_observation_batch(item, obs_keys, num_samples))))
+            pred = chunk.detach().cpu().numpy().astype(np.float64)  # (K, L, A)
+            length = min(pred.shape[1], len(rows) - offset)
+            truth = actions[rows[offset : offset + length]]
+            pred = pred[:, :length]
+            errors.extend(((pred - truth[None]) ** 2).mean(axis=(1, 2)).tolist())
+            variances.append(pred.var(axis=0).mean())
+            if length > 1:
+                smooth.append(np.abs(np.diff(pred, axis=1)).sum(axis=2).mean())
+                smooth_gt.append(np.abs(np.diff(truth, axis=0)).sum(axis=1).mean())
+    errors = np.asarray(errors)
+    return TrajectoryMetrics(
+        mse=float(errors.mean()),
+        sigma_e=float(errors.std()),
+        waypoint_variance=float(np.mean(variances)),
+        smoothness=float(np.mean(smooth)) if smooth else float("nan"),
+        smoothness_ground_truth=float(np.mean(smooth_gt)) if smooth_gt else float("nan"),
+        inference_ms=1000 * float(np.median(times[1:] if len(times) > 1 else times)),
+        num_episodes=len(episodes),
+        num_windows=len(variances),
+        num_samples=num_samples,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="graphdiff-metrics", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", required=True, type=Path, help="a pretrained_model directory")
+    parser.add_argument("--root", required=True, type=Path, help="the graphdiff-convert dataset")
+    parser.add_argument("--repo-id", default=None)
+    parser.add_argument("--split", default="valid", help="robomimic mask whose episodes are evaluated")
+    parser.add_argument("--num-samples", type=int, default=8)
+    parser.add_argument("--stride", type=int, default=10, help="evaluate every N-th frame")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output", type=Path, default=None, help="also write the metrics as JSON")
+    args = parser.parse_args(argv)
+    try:
+        metrics = evaluate_trajectory_metrics(
+            args.checkpoint, args.root, args.repo_id, args.split, args.num_samples, args.stride, args.seed
+        )
+    except (FileNotFoundError, ValueError) as err:
+        print(f"graphdiff-metrics: error: {err}", file=sys.stderr)
+        return 2
+    for key, value in asdict(metrics).items():
+        print(f"{key:24s} {value:.6g}" if isinstance(value, float) else f"{key:24s} {value}")
+    if args.output:
+        args.output.write_text(json.dumps(asdict(metrics), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
