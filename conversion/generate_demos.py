@@ -8,6 +8,7 @@ operator, ``--style mh`` cycles through several distinct ones (recorded as ``ep_
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from collections import Counter
@@ -74,7 +75,7 @@ def observe(env) -> dict:
 
 
 def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: float, max_steps: int):
-    """Roll out one episode from the env's current reset; returns (DemoRecord, success)."""
+    """Reset the env (placements come from np.random) and roll one episode out; returns (DemoRecord, success)."""
     env.reset()
     obs = observe(env)
     demo = DemoRecord(model_file=env.sim.model.get_xml())
@@ -175,8 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _interrupt)  # a killed run cleans up like Ctrl-C: no half-written file
     try:
         report = generate_demos(
             args.task, args.num_demos, args.output, args.seed, args.noise, args.style, args.max_attempts

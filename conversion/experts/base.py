@@ -17,6 +17,10 @@ import robosuite.utils.transform_utils as T
 
 GRIPPER_OPEN = -1.0
 GRIPPER_CLOSED = 1.0
+# robosuite's default OSC_POSE output_max (what the stored controller config uses): m and rad per unit action.
+OSC_POSITION_SCALE = 0.05
+OSC_ROTATION_SCALE = 0.5
+MAX_ROTATION_COMMAND = 0.5  # turning faster than 0.25 rad per step makes OSC overshoot
 # Gripper pointing straight down, fingers closing along world y: grip_site x -> world y, z -> world -z.
 GRIPPER_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
@@ -106,12 +110,16 @@ class WaypointExpert(ABC):
     """A scripted expert: ``reset(obs)`` after ``env.reset()``, then ``policy(obs) -> action`` every step.
 
     Subclasses give the task's phases in :meth:`plan`; ``finished`` is True once the last phase has ended
-    (the generator then lets the episode run out or stops on success).
+    (the arms then hold their last targets). ``max_steps`` is the episode budget the generator allows.
+    Experts may read the sim (object and site poses) beyond ``obs``: they are privileged demonstrators.
     """
+
+    max_steps: int = 300
 
     def __init__(self, env, operator: Operator):
         self.env = env
         self.operator = operator
+        self._hold_targets: list[ArmTarget] = []
         self._phases: list[Waypoint] = []
         self._phase = 0
         self._phase_steps = 0
@@ -158,13 +166,13 @@ class WaypointExpert(ABC):
         speed = op.speed * speed_scale
         to_base = self.base_rotation(robot).T
         pos_error = to_base @ (target.pos - self.eef_pos(robot))
-        translation = op.gain * pos_error / 0.05
+        translation = op.gain * pos_error / OSC_POSITION_SCALE
         norm = np.linalg.norm(translation)
         if norm > speed:
             translation *= speed / norm
         desired = rot_z(target.yaw) @ GRIPPER_DOWN
         rotation_error = T.quat2axisangle(T.mat2quat(desired @ self.eef_rotation(robot).T))
-        rotation = np.clip(to_base @ rotation_error / 0.5, -0.5, 0.5)
+        rotation = np.clip(to_base @ rotation_error / OSC_ROTATION_SCALE, -MAX_ROTATION_COMMAND, MAX_ROTATION_COMMAND)
         return np.concatenate([translation, rotation, [target.gripper]])
 
     def policy(self, obs: dict) -> np.ndarray:

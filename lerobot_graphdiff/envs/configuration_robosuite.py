@@ -44,15 +44,20 @@ class RobosuiteEnvConfig(EnvConfig):
     visualization_height: int = 256
     render_reflection: bool = False
     render_skybox: bool = False
+    render_antialiasing: bool = False
     hard_reset: bool = False
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self):
         if self.task not in TASKS:
-            raise ValueError(f"--env.task={self.task!r} is not supported by env type robosuite: choose one of {', '.join(TASKS)}")
+            raise ValueError(
+                f"--env.task={self.task!r} is not supported by env type robosuite: choose one of {', '.join(TASKS)}"
+            )
         if self.fps != CONTROL_FREQ:
-            raise ValueError(f"--env.fps={self.fps}: the robosuite env runs at the converter's control rate, {CONTROL_FREQ} Hz")
+            raise ValueError(
+                f"--env.fps={self.fps}: the robosuite env runs at the converter's control rate, {CONTROL_FREQ} Hz"
+            )
         if self.episode_length is None:
             self.episode_length = DEFAULT_EPISODE_LENGTHS[self.task]
         if self.episode_length <= 0:
@@ -70,6 +75,7 @@ class RobosuiteEnvConfig(EnvConfig):
             "visualization_height": self.visualization_height,
             "render_reflection": self.render_reflection,
             "render_skybox": self.render_skybox,
+            "render_antialiasing": self.render_antialiasing,
             "hard_reset": self.hard_reset,
         }
 

@@ -12,20 +12,23 @@ counted as a failure), and with ``truncated`` after ``episode_length`` steps.
 
 from __future__ import annotations
 
-import contextlib
-import logging
 import os
 
-import gymnasium as gym
-import numpy as np
-from gymnasium import spaces
+# Headless offscreen rendering; MuJoCo reads it when it is first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
-from lerobot_graphdiff.graph.scene import SceneGraphReader, SceneObservation
-from lerobot_graphdiff.graph.spec import NODE_FEATURE_DIM, TaskGraphSpec, get_task_spec
-from lerobot_graphdiff.sim.make import CONTROL_FREQ, JOINT_VELOCITY, make_task_env
+import contextlib  # noqa: E402
+import logging  # noqa: E402
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering; read when robosuite is imported
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+from lerobot_graphdiff.envs.rendering import CameraRenderer  # noqa: E402
+from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE  # noqa: E402
+from lerobot_graphdiff.graph.scene import SceneGraphReader, SceneObservation  # noqa: E402
+from lerobot_graphdiff.graph.spec import NODE_FEATURE_DIM, TaskGraphSpec, get_task_spec  # noqa: E402
+from lerobot_graphdiff.sim.make import CONTROL_FREQ, JOINT_VELOCITY, make_task_env  # noqa: E402
 
 logger = logging.getLogger(__name__)
 
@@ -97,18 +100,19 @@ def _unstable_warning_count(sim) -> int:
 class RobosuiteGraphEnv(gym.Env):
     """One robosuite task (JOINT_VELOCITY control, CONTROL_FREQ Hz) as a gymnasium env with graph observations.
 
-    The robosuite env is built on the first ``reset()`` (inside a vector-env worker, so every worker owns its
-    EGL context). ``reset(seed=s)`` gives the same initial state for the same ``s`` in any instance.
-    ``render()`` returns an upright uint8 (H, W, 3) frame of ``camera_name``.
+    The robosuite env is built on first use and its renderer on the first ``render()``, both inside the
+    process that steps the env (a vector-env worker owns its EGL context). ``reset(seed=s)`` gives the same
+    initial state for the same ``s`` in any instance. ``render()`` returns an upright uint8 (H, W, 3) frame of
+    ``camera_name`` (see :class:`~lerobot_graphdiff.envs.rendering.CameraRenderer`).
 
     Args:
         task: robosuite task name with a graph spec (Lift, NutAssemblySquare, TwoArmTransport).
         episode_length: steps before ``truncated`` (default: robomimic's horizon for the task).
-        render_mode: "rgb_array", or None for no offscreen renderer (``render()`` then raises).
+        render_mode: "rgb_array", or None (``render()`` then raises).
         camera_name, visualization_width, visualization_height: the rendered view.
-        render_reflection, render_skybox: MuJoCo render flags (off: ~4x faster rendering on a CPU).
-        hard_reset: reload the model on every reset (re-samples object sizes; ~0.3 s, ~2.7 s with a renderer)
-            instead of robosuite's soft reset (re-samples placements and robot init noise only, a few ms).
+        render_reflection, render_skybox, render_antialiasing: MuJoCo render options (off: faster on a CPU).
+        hard_reset: reload the model on every reset (~0.3 s; re-samples object sizes) instead of robosuite's
+            soft reset (a few ms; re-samples object placements and robot init noise only).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_FREQ}
@@ -123,6 +127,7 @@ class RobosuiteGraphEnv(gym.Env):
         visualization_height: int = 256,
         render_reflection: bool = False,
         render_skybox: bool = False,
+        render_antialiasing: bool = False,
         hard_reset: bool = False,
     ):
         super().__init__()
@@ -136,11 +141,10 @@ class RobosuiteGraphEnv(gym.Env):
             raise ValueError(f"episode_length must be positive, got {episode_length}")
         self.render_mode = render_mode
         self.camera_name = camera_name
-        self.visualization_width = visualization_width
-        self.visualization_height = visualization_height
-        self.render_reflection = render_reflection
-        self.render_skybox = render_skybox
         self.hard_reset = hard_reset
+        self._renderer = CameraRenderer(
+            visualization_width, visualization_height, render_reflection, render_skybox, render_antialiasing
+        )
 
         spec = self.graph_spec
         box = lambda *shape: spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)  # noqa: E731
@@ -156,7 +160,7 @@ class RobosuiteGraphEnv(gym.Env):
 
         self._env = None  # the robosuite env
         self._reader: SceneGraphReader | None = None
-        self._reader_sim = None  # the MjSim the reader and render flags were set up for
+        self._reader_sim = None  # the MjSim the reader was set up for
         self._elapsed_steps = 0
         self._last_obs: dict[str, np.ndarray] | None = None
 
@@ -166,9 +170,7 @@ class RobosuiteGraphEnv(gym.Env):
         """The wrapped robosuite env (built on first use)."""
         if self._env is None:
             with _global_numpy_seed(MODEL_SEED):
-                self._env = make_task_env(
-                    self.task, JOINT_VELOCITY, render=self.render_mode is not None, hard_reset=self.hard_reset
-                )
+                self._env = make_task_env(self.task, JOINT_VELOCITY, render=False, hard_reset=self.hard_reset)
         return self._env
 
     @property
@@ -176,18 +178,11 @@ class RobosuiteGraphEnv(gym.Env):
         return self.robosuite_env.sim
 
     def _sync_with_sim(self) -> None:
-        """Rebuild the reader and render flags when robosuite replaced its sim (hard reset, model reload)."""
+        """Rebuild the reader when robosuite replaced its sim (hard reset, model reload)."""
         sim = self.sim
-        if sim is self._reader_sim:
-            return
-        self._reader = SceneGraphReader(self.graph_spec, sim)
-        context = getattr(sim, "_render_context_offscreen", None)
-        if context is not None:
-            import mujoco
-
-            context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.render_reflection)
-            context.scn.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = int(self.render_skybox)
-        self._reader_sim = sim
+        if sim is not self._reader_sim:
+            self._reader = SceneGraphReader(self.graph_spec, sim)
+            self._reader_sim = sim
 
     def observation(self) -> dict[str, np.ndarray]:
         """The observation of the sim's current state (runs ``sim.forward()`` first, as the converter does)."""
@@ -201,7 +196,11 @@ class RobosuiteGraphEnv(gym.Env):
 
     # --- gymnasium -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start an episode; the initial state is drawn from this env's generator (reseeded by ``seed``)."""
+        """Start an episode; the initial state is drawn from this env's generator (reseeded by ``seed``).
+
+        robosuite draws placements and init noise from ``np.random``'s global state: it is seeded from this env's
+        generator for the reset and restored afterwards, so episodes do not depend on what else uses it.
+        """
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(2**32))
         env = self.robosuite_env
@@ -234,44 +233,46 @@ class RobosuiteGraphEnv(gym.Env):
             raise RuntimeError("step() called before reset()")
         self._elapsed_steps += 1
         truncated = self._elapsed_steps >= self._max_episode_steps
-        action = np.asarray(action, dtype=np.float64)
-        problem, reward = None, 0.0
-        if not np.all(np.isfinite(action)):
-            problem = f"non-finite action {action.tolist()}"
-        else:
-            sim = self.sim
-            warnings_before = _unstable_warning_count(sim)
-            try:
-                _, reward, _, _ = self.robosuite_env.step(to_robosuite_action(action, self.graph_spec))
-            except Exception as err:  # noqa: BLE001 - any failure inside robosuite ends only this episode
-                problem = f"robosuite raised {type(err).__name__}: {err}"
-            else:
-                if _unstable_warning_count(sim) > warnings_before:
-                    problem = "MuJoCo reported a non-finite or huge qpos/qvel/qacc/ctrl"
-                elif not (np.all(np.isfinite(sim.data.qpos)) and np.all(np.isfinite(sim.data.qvel))):
-                    problem = "non-finite qpos/qvel"
-        obs = None
-        if problem is None:
-            obs = self.observation()
-            if not all(np.all(np.isfinite(v)) for v in obs.values()):
-                problem = "non-finite observation"
+        reward, obs, problem = self._simulate(np.asarray(action, dtype=np.float64))
         if problem is not None:
-            logger.warning("%s: simulation unstable at step %d (%s): episode ends as a failure",
-                           self.task, self._elapsed_steps, problem)
+            logger.warning(
+                "%s: simulation unstable at step %d (%s): episode ends as a failure",
+                self.task,
+                self._elapsed_steps,
+                problem,
+            )
             # The last valid observation stands in for the broken state, so a policy never sees NaN.
             return self._last_obs, 0.0, True, truncated, {"is_success": False, "sim_unstable": True}
         success = self.is_success()
         self._last_obs = obs
-        return obs, float(reward), success, truncated, {"is_success": success, "sim_unstable": False}
+        return obs, reward, success, truncated, {"is_success": success, "sim_unstable": False}
+
+    def _simulate(self, action: np.ndarray) -> tuple[float, dict | None, str | None]:
+        """One control step: (reward, observation, None), or (0, None, what went wrong) if the sim broke."""
+        if not np.all(np.isfinite(action)):
+            return 0.0, None, f"non-finite action {action.tolist()}"
+        sim = self.sim
+        warnings_before = _unstable_warning_count(sim)
+        try:
+            _, reward, _, _ = self.robosuite_env.step(to_robosuite_action(action, self.graph_spec))
+        except Exception as err:  # noqa: BLE001 - any failure inside robosuite ends only this episode
+            return 0.0, None, f"robosuite raised {type(err).__name__}: {err}"
+        if _unstable_warning_count(sim) > warnings_before:
+            return 0.0, None, "MuJoCo reported a non-finite or huge qpos/qvel/qacc/ctrl"
+        if not (np.all(np.isfinite(sim.data.qpos)) and np.all(np.isfinite(sim.data.qvel))):
+            return 0.0, None, "non-finite qpos/qvel"
+        obs = self.observation()
+        if not all(np.all(np.isfinite(v)) for v in obs.values()):
+            return 0.0, None, "non-finite observation"
+        return float(reward), obs, None
 
     def render(self):
         if self.render_mode is None:
             raise RuntimeError(f"{self.task}: render() needs render_mode='rgb_array'")
-        self._sync_with_sim()
-        frame = self.sim.render(self.visualization_width, self.visualization_height, camera_name=self.camera_name)
-        return np.ascontiguousarray(frame[::-1])  # OpenGL rows start at the bottom
+        return self._renderer.render(self.sim.model._model, self.sim.data._data, self.camera_name)
 
     def close(self):
+        self._renderer.close()
         if self._env is not None:
             self._env.close()
         self._env = self._reader = self._reader_sim = self._last_obs = None

@@ -59,7 +59,9 @@ class EGCL(nn.Module):
         Returns the updated (h, x); x is returned unchanged when ``update_coords`` is False.
         """
         if x.shape[-2] != self.num_coord_channels:
-            raise ValueError(f"EGCL built for {self.num_coord_channels} coordinate channels, got x of shape {tuple(x.shape)}")
+            raise ValueError(
+                f"EGCL built for {self.num_coord_channels} coordinate channels, got x of shape {tuple(x.shape)}"
+            )
         source, target = graph.source, graph.target
         relative = x[:, target] - x[:, source]  # (B, E, C, 3): x_i - x_j
         squared_distance = relative.pow(2).sum(-1)  # (B, E, C)

@@ -52,7 +52,9 @@ class GraphStructure:
         """Zero the masked nodes of (B, N, ...) values (identity without a mask)."""
         if self.node_mask is None:
             return node_values
-        return node_values * self.node_mask.view(self.node_mask.shape + (1,) * (node_values.ndim - 2)).to(node_values.dtype)
+        return node_values * self.node_mask.view(self.node_mask.shape + (1,) * (node_values.ndim - 2)).to(
+            node_values.dtype
+        )
 
 
 def masked_mean_pool(node_values: Tensor, node_mask: Tensor | None = None) -> Tensor:

@@ -21,7 +21,9 @@ from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIO
 
 def base_node_indices(topology: dict) -> list[int]:
     """The first arm joint of every robot (the nodes closest to the fixed robot bases)."""
-    indices = [i for i, name in enumerate(topology["node_names"]) if name.startswith("robot") and name.endswith("_joint1")]
+    indices = [
+        i for i, name in enumerate(topology["node_names"]) if name.startswith("robot") and name.endswith("_joint1")
+    ]
     if not indices:
         raise ValueError(f"the topology of {topology.get('task')!r} has no robot*_joint1 node to anchor positions on")
     return indices

@@ -21,6 +21,7 @@ from conversion.robomimic_layout import (
     make_env_args,
     split_train_valid,
 )
+from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_env_from_env_args
 
 ROBOT_OBS_DIMS = {
@@ -33,12 +34,13 @@ ROBOT_OBS_DIMS = {
     "gripper_qpos": 2,
     "gripper_qvel": 2,
 }
-OBJECT_OBS_DIMS = {"Lift": 10, "NutAssemblySquare": 14}
+OBJECT_OBS_DIMS = {"Lift": 10, "NutAssemblySquare": 14, "TwoArmTransport": 41}
 # (task, num_demos, seed, style) of the files generated once per session.
 GENERATED = {
     "lift_ph": ("Lift", 2, 0, "ph"),
     "lift_mh": ("Lift", 3, 1, "mh"),
     "square_mh": ("NutAssemblySquare", 2, 0, "mh"),
+    "transport_ph": ("TwoArmTransport", 1, 0, "ph"),  # ~600 steps: one demo only
 }
 
 
@@ -76,8 +78,11 @@ def test_file_has_robomimic_layout(demo_files, name):
         env = make_env_from_env_args(env_args, controller=OSC_POSE)
         state_dim = 1 + env.sim.model.nq + env.sim.model.nv
         env.close()
-        expected_obs = {"object": OBJECT_OBS_DIMS[task]} | {f"robot0_{s}": ROBOT_OBS_DIMS[s] for s in ROBOT_OBS_SUFFIXES}
-        assert set(expected_obs) == set(low_dim_obs_keys(1))
+        robots = get_task_spec(task).num_robots
+        expected_obs = {"object": OBJECT_OBS_DIMS[task]} | {
+            f"robot{r}_{s}": ROBOT_OBS_DIMS[s] for r in range(robots) for s in ROBOT_OBS_SUFFIXES
+        }
+        assert set(expected_obs) == set(low_dim_obs_keys(robots))
         for key in keys:
             demo = data[key]
             steps = demo.attrs["num_samples"]
@@ -85,7 +90,7 @@ def test_file_has_robomimic_layout(demo_files, name):
             assert demo.attrs["model_file"].startswith("<mujoco")
             assert "operator" in json.loads(demo.attrs["ep_meta"])
             assert demo["states"].shape == (steps, state_dim) and demo["states"].dtype == np.float64
-            assert demo["actions"].shape == (steps, 7) and demo["actions"].dtype == np.float64
+            assert demo["actions"].shape == (steps, 7 * robots) and demo["actions"].dtype == np.float64
             assert np.abs(demo["actions"][()]).max() <= 1.0
             assert demo["rewards"].shape == (steps,)
             dones = demo["dones"][()]
@@ -103,12 +108,13 @@ def test_file_has_robomimic_layout(demo_files, name):
         train = [k.decode() for k in h5["mask/train"][()]]
         valid = [k.decode() for k in h5["mask/valid"][()]]
         assert h5["mask/train"].dtype.kind == "S"
-        assert valid and not set(train) & set(valid)
+        assert (len(valid) >= 1) == (num_demos >= 2) and not set(train) & set(valid)
         assert sorted(train + valid, key=lambda k: int(k.split("_")[1])) == keys
 
 
 @pytest.mark.parametrize("name", list(GENERATED))
 def test_states_replay_to_recorded_obs_and_end_in_success(demo_files, name):
+    robots = get_task_spec(GENERATED[name][0]).num_robots
     with h5py.File(demo_files[name], "r") as h5:
         env = make_env_from_env_args(json.loads(h5["data"].attrs["env_args"]), controller=OSC_POSE)
         for key in demo_keys(h5):
@@ -121,7 +127,7 @@ def test_states_replay_to_recorded_obs_and_end_in_success(demo_files, name):
                 env.sim.forward()
                 env._get_observations(force_update=True)  # refresh the cache the object-to-eef values read
                 obs = env._get_observations(force_update=True)
-                for obs_key in low_dim_obs_keys(1):
+                for obs_key in low_dim_obs_keys(robots):
                     replayed = obs["object-state" if obs_key == "object" else obs_key]
                     np.testing.assert_allclose(replayed, demo["obs"][obs_key][t], atol=1e-6, err_msg=f"{key} {obs_key} t={t}")
             assert env._check_success(), f"{name} {key}: last state is not a success"

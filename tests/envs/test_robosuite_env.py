@@ -107,6 +107,21 @@ def test_observation_space_contains_observations(env):
     assert env.observation_space.contains(obs)
 
 
+@pytest.mark.parametrize("task", ["NutAssemblySquare", "TwoArmTransport"])
+def test_other_tasks_step_and_render(task):
+    env = RobosuiteGraphEnv(task, visualization_width=32, visualization_height=32)
+    try:
+        obs, info = env.reset(seed=0)
+        assert env.observation_space.contains(obs) and not info["is_success"]
+        assert obs["graph.node_positions"].shape == (get_task_spec(task).num_nodes, 3)
+        for _ in range(3):
+            obs, _, terminated, _, info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+        assert env.observation_space.contains(obs) and not terminated and not info["sim_unstable"]
+        assert env.render().shape == (32, 32, 3)
+    finally:
+        env.close()
+
+
 # --- actions --------------------------------------------------------------------------------------------------
 def test_action_mapping_round_trip(env, lift_demo_file):
     """Demo joint speeds -> converter labels -> env action -> the JV controller's goal: the same rad/s."""
@@ -290,15 +305,39 @@ def test_unstable_sub_env_does_not_stop_the_others():
 
 # --- rendering ------------------------------------------------------------------------------------------------
 def test_render_returns_upright_uint8_frames():
+    """Compared with robosuite's own renderer (whose rows are bottom-up) on the same state."""
+    from lerobot_graphdiff.sim.make import JOINT_VELOCITY, make_task_env
+
     env = RobosuiteGraphEnv("Lift", visualization_width=96, visualization_height=64)
+    reference = make_task_env("Lift", JOINT_VELOCITY, render=True)
     try:
         env.reset(seed=0)
         frame = env.render()
         assert frame.shape == (64, 96, 3) and frame.dtype == np.uint8 and frame.std() > 0
-        raw = env.sim.render(96, 64, camera_name="frontview")  # OpenGL order: bottom row first
-        np.testing.assert_array_equal(frame, raw[::-1])
         assert env.metadata["render_fps"] == 20
+        reference.reset()
+        reference.sim.set_state_from_flattened(env.sim.get_state().flatten())
+        reference.sim.forward()
+        bottom_up = reference.sim.render(96, 64, camera_name="frontview").astype(np.float64)
+        upright_error = np.abs(frame - bottom_up[::-1]).mean()
+        assert upright_error < 10 < np.abs(frame - bottom_up).mean()
     finally:
         env.close()
+        reference.close()
     with pytest.raises(RuntimeError, match="render_mode"):
         RobosuiteGraphEnv("Lift", render_mode=None).render()
+
+
+def test_render_follows_hard_resets():
+    """A hard reset replaces robosuite's model; the renderer must follow it, and seeds must still hold."""
+    env = RobosuiteGraphEnv("Lift", visualization_width=32, visualization_height=32, hard_reset=True)
+    try:
+        first, _ = env.reset(seed=5)
+        frame = env.render()
+        model = env.sim.model
+        again, _ = env.reset(seed=5)
+        assert env.sim.model is not model
+        np.testing.assert_array_equal(env.render(), frame)
+        np.testing.assert_array_equal(first["environment_state"], again["environment_state"])
+    finally:
+        env.close()

@@ -11,8 +11,16 @@ torch.set_num_threads(2)
 def _encoder(spec, film_layers=3, condition=0):
     torch.manual_seed(0)
     return GraphEncoder(
-        feature_dim=7, hidden_dim=32, num_layers=2, num_node_ids=30, node_id_dim=8, num_edge_types=3,
-        edge_dim=8, num_coord_channels=2, film_layers=film_layers, film_condition_dim=condition,
+        feature_dim=7,
+        hidden_dim=32,
+        num_layers=2,
+        num_node_ids=30,
+        node_id_dim=8,
+        num_edge_types=3,
+        edge_dim=8,
+        num_coord_channels=2,
+        film_layers=film_layers,
+        film_condition_dim=condition,
     )
 
 
@@ -81,7 +89,10 @@ def test_padded_graph_matches_unpadded_graph():
     mask = torch.ones(2, n + 2, dtype=torch.bool)
     mask[:, n:] = False
     padded = enc(
-        pad_features, pad_coords, torch.arange(n + 2), torch.cat([types, torch.zeros(4, dtype=torch.long)]),
+        pad_features,
+        pad_coords,
+        torch.arange(n + 2),
+        torch.cat([types, torch.zeros(4, dtype=torch.long)]),
         GraphStructure(edge_index, n + 2, node_mask=mask),
     )
     torch.testing.assert_close(padded.nodes[:, :n], plain.nodes, rtol=1e-5, atol=1e-5)

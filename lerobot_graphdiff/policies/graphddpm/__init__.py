@@ -2,5 +2,19 @@
 
 The package follows LeRobot's layout: ``configuration_graphddpm`` (registers the ``graphddpm`` type),
 ``modeling_graphddpm`` (``GraphDDPMPolicy``) and ``processor_graphddpm``
-(``make_graphddpm_pre_post_processors``); the factory finds the last two by name.
+(``make_graphddpm_pre_post_processors``); LeRobot's factory finds the last two by name.
+
+Training (the dataset must come from graphdiff-convert: it carries the graph columns and topology)::
+
+    lerobot-train --policy.type=graphddpm --dataset.repo_id=local/lift --dataset.root=DIR \\
+        --policy.push_to_hub=false --policy.device=cpu
+    lerobot-train --config_path=configs/graphddpm_lift.json --dataset.root=DIR
+
+Several processes (gloo DDP on CPU, NCCL on GPUs) go through accelerate; on a CPU-only machine use
+``--multi_gpu`` (``--cpu --num_processes 2`` silently starts a single process)::
+
+    accelerate launch --multi_gpu --num_processes 2 --num_machines 1 --mixed_precision no \\
+        --dynamo_backend no -m lerobot.scripts.lerobot_train --policy.type=graphddpm ...
+
+``--policy.use_amp=true`` trains under bfloat16 autocast (about 1.7x faster on CPUs with AMX).
 """

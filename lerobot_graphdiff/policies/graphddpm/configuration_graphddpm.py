@@ -99,14 +99,25 @@ class GraphDDPMConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("n_obs_steps", "horizon", "n_action_steps", "hidden_dim", "denoiser_layers",
-                     "node_id_embed_dim", "max_node_ids", "edge_type_embed_dim", "num_train_timesteps"):
+        for name in (
+            "n_obs_steps",
+            "horizon",
+            "n_action_steps",
+            "hidden_dim",
+            "denoiser_layers",
+            "node_id_embed_dim",
+            "max_node_ids",
+            "edge_type_embed_dim",
+            "num_train_timesteps",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"GraphDDPMConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.encoder_layers < 0:
             raise ValueError(f"GraphDDPMConfig.encoder_layers must be >= 0, got {self.encoder_layers}")
         if self.hidden_dim % 2:
-            raise ValueError(f"GraphDDPMConfig.hidden_dim must be even (sinusoidal step embedding), got {self.hidden_dim}")
+            raise ValueError(
+                f"GraphDDPMConfig.hidden_dim must be even (sinusoidal step embedding), got {self.hidden_dim}"
+            )
         if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
             raise ValueError(
                 f"n_action_steps={self.n_action_steps} does not fit: the chunk starts at the current step, so "
@@ -142,7 +153,9 @@ class GraphDDPMConfig(PreTrainedConfig):
             raise ValueError(f"graph_topology lacks {missing}: it must be a dataset's meta/graph_topology.json")
         num_nodes = len(self.graph_topology["node_names"])
         if num_nodes > self.max_node_ids:
-            raise ValueError(f"the graph has {num_nodes} nodes but max_node_ids={self.max_node_ids}: raise max_node_ids")
+            raise ValueError(
+                f"the graph has {num_nodes} nodes but max_node_ids={self.max_node_ids}: raise max_node_ids"
+            )
         if len(self.graph_topology["action_index"]) != num_nodes:
             raise ValueError("graph_topology: action_index must have one entry per node")
         if max(self.graph_topology["action_index"]) < 0:
@@ -181,7 +194,9 @@ class GraphDDPMConfig(PreTrainedConfig):
         features_shape = tuple(self.input_features[OBS_NODE_FEATURES].shape)
         positions_shape = tuple(self.input_features[OBS_NODE_POSITIONS].shape)
         if len(features_shape) != 2 or features_shape[0] != n:
-            raise ValueError(f"{OBS_NODE_FEATURES} has shape {features_shape}, expected ({n}, F) for the {n}-node graph")
+            raise ValueError(
+                f"{OBS_NODE_FEATURES} has shape {features_shape}, expected ({n}, F) for the {n}-node graph"
+            )
         if positions_shape != (n, 3):
             raise ValueError(f"{OBS_NODE_POSITIONS} has shape {positions_shape}, expected ({n}, 3)")
         action_dim = self.action_feature.shape

@@ -42,7 +42,15 @@ class GraphNoisePredictor(nn.Module):
     toy gave incoherent per-joint modes in ~45 % of the samples).
     """
 
-    def __init__(self, horizon: int, hidden_dim: int, num_layers: int, num_edge_types: int, edge_dim: int, num_coord_channels: int):
+    def __init__(
+        self,
+        horizon: int,
+        hidden_dim: int,
+        num_layers: int,
+        num_edge_types: int,
+        edge_dim: int,
+        num_coord_channels: int,
+    ):
         super().__init__()
         # Node input: the noisy trajectory and the encoder's embedding of that node.
         self.input_mlp = nn.Sequential(
@@ -102,7 +110,12 @@ class GraphDDPMNetwork(nn.Module):
         )
         self.step_encoder = DiffusionStepEncoder(hidden)
         self.noise_predictor = GraphNoisePredictor(
-            config.horizon, hidden, config.denoiser_layers, num_edge_types, config.edge_type_embed_dim, config.n_obs_steps
+            config.horizon,
+            hidden,
+            config.denoiser_layers,
+            num_edge_types,
+            config.edge_type_embed_dim,
+            config.n_obs_steps,
         )
 
     def graph(self) -> GraphStructure:
@@ -199,7 +212,9 @@ class GraphDDPMPolicy(PreTrainedPolicy):
         graph = model.graph()
         actions, is_pad = batch[ACTION], batch[ACTION_IS_PAD]
         if actions.shape[1] != self.config.horizon:
-            raise ValueError(f"batch[{ACTION!r}] has {actions.shape[1]} steps, the config's horizon is {self.config.horizon}")
+            raise ValueError(
+                f"batch[{ACTION!r}] has {actions.shape[1]} steps, the config's horizon is {self.config.horizon}"
+            )
         clean = model.actions_to_nodes(actions)
         noise = torch.randn_like(clean)
         timesteps = torch.randint(0, self.config.num_train_timesteps, (clean.shape[0],), device=clean.device)
@@ -237,7 +252,9 @@ class GraphDDPMPolicy(PreTrainedPolicy):
         """
         online = len(self._queues[OBS_NODE_FEATURES]) > 0
         if online:
-            observation = {k: torch.stack(list(self._queues[k]), dim=1) for k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)}
+            observation = {
+                k: torch.stack(list(self._queues[k]), dim=1) for k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)
+            }
             known_actions, known = self._executed_window(observation[OBS_NODE_FEATURES])
         else:
             observation = {k: batch[k] for k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)}
@@ -291,8 +308,12 @@ class GraphDDPMPolicy(PreTrainedPolicy):
         graph = model.graph()
         encoding = model.encode(observation, graph)
         b = encoding.nodes.shape[0]
-        sample = noise if noise is not None else torch.randn(
-            b, len(model.node_ids), self.config.horizon, device=encoding.nodes.device, dtype=encoding.nodes.dtype
+        sample = (
+            noise
+            if noise is not None
+            else torch.randn(
+                b, len(model.node_ids), self.config.horizon, device=encoding.nodes.device, dtype=encoding.nodes.dtype
+            )
         )
         clamp = None
         if known is not None:

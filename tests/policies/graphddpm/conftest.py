@@ -26,8 +26,19 @@ from lerobot_graphdiff.sim.make import CONTROL_FREQ, make_task_env
 
 torch.set_num_threads(2)
 
-TINY = dict(hidden_dim=32, encoder_layers=2, denoiser_layers=2, node_id_embed_dim=8, edge_type_embed_dim=8,
-            horizon=8, n_action_steps=4, n_obs_steps=2, num_train_timesteps=20, device="cpu", push_to_hub=False)
+TINY = dict(
+    hidden_dim=32,
+    encoder_layers=2,
+    denoiser_layers=2,
+    node_id_embed_dim=8,
+    edge_type_embed_dim=8,
+    horizon=8,
+    n_action_steps=4,
+    n_obs_steps=2,
+    num_train_timesteps=20,
+    device="cpu",
+    push_to_hub=False,
+)
 
 
 def build_random_sim_dataset(root, task="Lift", episodes=3, steps=30, seed=0) -> LeRobotDataset:
@@ -46,14 +57,16 @@ def build_random_sim_dataset(root, task="Lift", episodes=3, steps=30, seed=0) ->
             action = np.clip(0.8 * action + 0.2 * rng.uniform(-1, 1, spec.action_dim), -1, 1)
             env.sim.forward()
             obs = reader.read(env.sim)
-            dataset.add_frame({
-                OBS_STATE: obs.state,
-                OBS_ENV_STATE: obs.environment_state,
-                OBS_NODE_POSITIONS: obs.node_positions,
-                OBS_NODE_FEATURES: obs.node_features,
-                ACTION: action.astype(np.float32),
-                "task": f"{task} random",
-            })
+            dataset.add_frame(
+                {
+                    OBS_STATE: obs.state,
+                    OBS_ENV_STATE: obs.environment_state,
+                    OBS_NODE_POSITIONS: obs.node_positions,
+                    OBS_NODE_FEATURES: obs.node_features,
+                    ACTION: action.astype(np.float32),
+                    "task": f"{task} random",
+                }
+            )
             env.step(action)
         dataset.save_episode()
     dataset.finalize()
@@ -90,7 +103,9 @@ def make_tiny_policy():
 
 
 def _training_batch(dataset: LeRobotDataset, config: GraphDDPMConfig, indices) -> dict:
-    windowed = LeRobotDataset(dataset.repo_id, root=dataset.root, delta_timestamps=resolve_delta_timestamps(config, dataset.meta))
+    windowed = LeRobotDataset(
+        dataset.repo_id, root=dataset.root, delta_timestamps=resolve_delta_timestamps(config, dataset.meta)
+    )
     items = [windowed[i] for i in indices]
     return {k: torch.stack([it[k] for it in items]) for k in items[0] if isinstance(items[0][k], torch.Tensor)}
 

@@ -185,6 +185,8 @@ def test_select_action_executes_chunks_and_inpaints_consistently(lift_random_dat
     known_train = policy.known_steps(raw["action_is_pad"])
     assert known_train[:, 0].tolist() == [False, True] and not known_train[:, 1:].any()
     frame = {k: v[:1, -1] for k, v in raw.items() if k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)}
+    policy.reset()
+    assert policy._executed_window(torch.zeros(1, 2, 10, 7)) == (None, None), "first chunk: nothing executed yet"
     torch.manual_seed(0)
     actions = [policy.select_action(_processed(pre, frame)) for _ in range(TINY["n_action_steps"] + 1)]
     assert all(a.shape == (1, 8) for a in actions)
@@ -209,3 +211,31 @@ def test_ema_tracks_the_trained_weights(lift_random_dataset, make_tiny_policy):
         assert (e - b).abs().max() > 0 and ((e - p).abs() <= (b - p).abs() + 1e-6).all()
     assert all(not p.requires_grad for p in policy.ema_model.parameters())
     assert {id(p) for p in policy.get_optim_params()}.isdisjoint({id(p) for p in policy.ema_model.parameters()})
+
+
+def test_transport_graph_and_action_write_back(tiny_settings):
+    """21-node two-robot graph: per-node trajectories map to the 16-dim action, fingers averaged."""
+    spec = get_task_spec("TwoArmTransport")
+    n = spec.num_nodes
+    config = GraphDDPMConfig(**tiny_settings, graph_topology=spec.to_dict())
+    config.input_features = {
+        OBS_NODE_FEATURES: PolicyFeature(FeatureType.STATE, (n, 7)),
+        OBS_NODE_POSITIONS: PolicyFeature(FeatureType.STATE, (n, 3)),
+    }
+    config.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (spec.action_dim,))}
+    policy = GraphDDPMPolicy(config).eval()
+    net = policy.model
+    actions = torch.randn(3, config.horizon, spec.action_dim)
+    nodes = net.actions_to_nodes(actions)
+    assert nodes.shape == (3, n, config.horizon) and (nodes[:, 18:] == 0).all()  # 3 object nodes
+    torch.testing.assert_close(net.nodes_to_actions(nodes), actions)
+    nodes[:, 7] += 1.0  # robot0 finger1 only: the gripper entry moves by the fingers' mean
+    torch.testing.assert_close(net.nodes_to_actions(nodes)[..., 7], actions[..., 7] + 0.5)
+    obs = {OBS_NODE_FEATURES: torch.randn(2, 2, n, 7), OBS_NODE_POSITIONS: torch.randn(2, 2, n, 3)}
+    torch.manual_seed(0)
+    chunk = policy.predict_action_chunk(obs)
+    assert chunk.shape == (2, config.n_action_steps, spec.action_dim) and torch.isfinite(chunk).all()
+    batch = {**obs, ACTION: actions[:2], "action_is_pad": torch.zeros(2, config.horizon, dtype=torch.bool)}
+    policy.train()
+    loss, _ = policy.forward(batch)
+    assert torch.isfinite(loss)

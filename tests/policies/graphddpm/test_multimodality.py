@@ -3,6 +3,7 @@ modes and does not collapse onto their average (what an MSE regressor would pred
 
 from __future__ import annotations
 
+import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
@@ -14,15 +15,32 @@ from lerobot_graphdiff.policies.graphddpm.modeling_graphddpm import GraphDDPMPol
 MODE = 0.6  # normalised joint velocity of mode "+" (mode "-" is its negative)
 
 
-def test_two_action_modes_are_both_sampled():
+@pytest.fixture
+def one_thread():
+    """Tiny matmuls gain nothing from a second thread, and lose a lot when the cores are shared."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def test_two_action_modes_are_both_sampled(one_thread):
     torch.manual_seed(0)
-    torch.set_num_threads(2)
     spec = get_task_spec("Lift")
     n, horizon = spec.num_nodes, 8
     config = GraphDDPMConfig(
-        n_obs_steps=1, horizon=horizon, n_action_steps=horizon, hidden_dim=64, encoder_layers=1, denoiser_layers=2,
-        num_train_timesteps=50, ema_decay=0.99, device="cpu", push_to_hub=False,
-        graph_topology=spec.to_dict(), optimizer_lr=1e-3,
+        n_obs_steps=1,
+        horizon=horizon,
+        n_action_steps=horizon,
+        hidden_dim=64,
+        encoder_layers=1,
+        denoiser_layers=2,
+        num_train_timesteps=50,
+        ema_decay=0.99,
+        device="cpu",
+        push_to_hub=False,
+        graph_topology=spec.to_dict(),
+        optimizer_lr=1e-3,
     )
     config.input_features = {
         OBS_NODE_FEATURES: PolicyFeature(FeatureType.STATE, (n, 7)),

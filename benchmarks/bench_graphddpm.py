@@ -1,0 +1,226 @@
+"""Benchmark GraphDDPM against LeRobot's built-in ``diffusion`` policy on the same converted dataset.
+
+Both policies are built through LeRobot's factories (make_policy / make_pre_post_processors) with their
+training presets. Diffusion runs state-only with the Diffusion Policy low-dim settings (horizon 16,
+n_action_steps 8, n_obs_steps 2, U-Net down_dims 256-512-1024, step embedding 256, ENV normalised).
+
+Printed per policy: parameters; training samples/s of the model step alone (pre-loaded, pre-processed
+batches: forward + backward + optimizer + ``update()``), end to end (LeRobot DataLoader + preprocessor +
+step) and end to end with the same windows gathered from in-memory columns (the data-loading ceiling); CPU latency of one action chunk (batch 1, ``predict_action_chunk``) at DDIM-10 and at the policy's
+default (DDPM-100); and the GraphDDPM / diffusion ratios.
+
+    python benchmarks/bench_graphddpm.py --dataset-root DIR [--repo-id local/lift] [--batch-size 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import os
+import time
+from dataclasses import dataclass
+
+import torch
+from diffusers.schedulers.scheduling_ddim import DDIMScheduler
+from lerobot.configs import NormalizationMode
+from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.feature_utils import dataset_to_policy_features
+
+import lerobot_graphdiff  # noqa: F401  (registers graphddpm)
+from lerobot_graphdiff.graph.features import ACTION, OBS_ENV_STATE, OBS_STATE
+from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
+
+
+@dataclass
+class Result:
+    name: str
+    params: int
+    model_samples_per_s: float
+    end_to_end_samples_per_s: float
+    data_s_per_batch: float
+    in_memory_samples_per_s: float
+    chunk_ms_ddim10: float
+    chunk_ms_default: float
+    default_steps: int
+
+
+class InMemoryWindows:
+    """The same (B, ...) windows as LeRobotDataset + delta_timestamps (clamped to the episode, ``*_is_pad``
+    flags), gathered from columns held as tensors: measures how far cheaper data loading lifts the
+    end-to-end rate. Checked against LeRobotDataset items at construction."""
+
+    def __init__(self, dataset: LeRobotDataset, deltas: dict[str, list[int]]):
+        keys = list(deltas)
+        table = dataset.hf_dataset.with_format("torch")
+        self.columns = {k: torch.stack(list(table[k])) if table[k][0].ndim else table[k] for k in keys}
+        self.episode = table["episode_index"]
+        ends = {
+            int(e["episode_index"]): (e["dataset_from_index"], e["dataset_to_index"]) for e in dataset.meta.episodes
+        }
+        self.start = torch.tensor([ends[int(e)][0] for e in self.episode])
+        self.end = torch.tensor([ends[int(e)][1] for e in self.episode])
+        self.deltas = {k: torch.tensor(v) for k, v in deltas.items()}
+        self.keys = keys
+        for i in (0, len(self.episode) // 2, len(self.episode) - 1):
+            item, mine = dataset[i], self.batch(torch.tensor([i]))
+            for k in mine:
+                assert torch.equal(mine[k][0], item[k]), f"in-memory window differs from LeRobotDataset on {k}"
+
+    def batch(self, indices: torch.Tensor) -> dict:
+        out = {}
+        start, end = self.start[indices].unsqueeze(1), self.end[indices].unsqueeze(1)
+        for key in self.keys:
+            if key not in self.deltas:
+                out[key] = self.columns[key][indices]
+                continue
+            query = indices.unsqueeze(1) + self.deltas[key]
+            out[key] = self.columns[key][torch.maximum(start, torch.minimum(end - 1, query))]
+            out[f"{key}_is_pad"] = (query < start) | (query >= end)
+        return out
+
+
+def diffusion_config(meta: LeRobotDatasetMetadata) -> DiffusionConfig:
+    features = dataset_to_policy_features(meta.features)
+    config = DiffusionConfig(
+        n_obs_steps=2,
+        horizon=16,
+        n_action_steps=8,
+        down_dims=(256, 512, 1024),
+        diffusion_step_embed_dim=256,
+        device="cpu",
+        push_to_hub=False,
+        normalization_mapping={
+            "VISUAL": NormalizationMode.MEAN_STD,
+            "STATE": NormalizationMode.MIN_MAX,
+            "ENV": NormalizationMode.MIN_MAX,
+            "ACTION": NormalizationMode.MIN_MAX,
+        },
+    )
+    config.input_features = {k: features[k] for k in (OBS_STATE, OBS_ENV_STATE)}  # state-only
+    return config
+
+
+def graphddpm_config(meta: LeRobotDatasetMetadata) -> GraphDDPMConfig:
+    return GraphDDPMConfig(n_obs_steps=2, horizon=16, n_action_steps=8, device="cpu", push_to_hub=False)
+
+
+def use_ddim(policy, steps: int) -> None:
+    """Swap the policy's inference scheduler for DDIM with ``steps`` steps (same betas)."""
+    holder = policy.diffusion if hasattr(policy, "diffusion") else policy
+    holder.noise_scheduler = DDIMScheduler.from_config(holder.noise_scheduler.config)
+    holder.num_inference_steps = steps
+
+
+def chunk_latency_ms(policy, observation: dict, repeats: int) -> float:
+    policy.eval()
+    policy.reset()
+    policy.predict_action_chunk(observation)  # warm-up
+    start = time.perf_counter()
+    for _ in range(repeats):
+        policy.reset()
+        policy.predict_action_chunk(observation)
+    return (time.perf_counter() - start) / repeats * 1000
+
+
+def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
+    torch.manual_seed(0)
+    policy = make_policy(config, ds_meta=meta)
+    pre, _ = make_pre_post_processors(config, dataset_stats=meta.stats)
+    optimizer = config.get_optimizer_preset().build(policy.get_optim_params())
+    dataset = LeRobotDataset(meta.repo_id, root=meta.root, delta_timestamps=resolve_delta_timestamps(config, meta))
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=args.batch_size, shuffle=True, num_workers=args.num_workers, drop_last=True
+    )
+    batches = itertools.cycle(loader)
+    params = sum(p.numel() for p in policy.get_optim_params())
+
+    def step(batch):
+        with torch.autocast("cpu", dtype=torch.bfloat16) if args.amp else contextlib.nullcontext():
+            loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
+        optimizer.step()
+        if hasattr(policy, "update"):
+            policy.update()
+
+    policy.train()
+    # End to end: load + preprocess + step, as lerobot-train does.
+    step(pre(next(batches)))
+    data_s, start = 0.0, time.perf_counter()
+    for _ in range(args.steps):
+        t0 = time.perf_counter()
+        batch = pre(next(batches))
+        data_s += time.perf_counter() - t0
+        step(batch)
+    end_to_end = args.steps * args.batch_size / (time.perf_counter() - start)
+    # End to end with windows gathered from in-memory columns instead of LeRobotDataset.__getitem__.
+    deltas = {k: config.observation_delta_indices for k in config.input_features}
+    windows = InMemoryWindows(dataset, {**deltas, ACTION: config.action_delta_indices})
+    start = time.perf_counter()
+    for _ in range(args.steps):
+        step(pre(windows.batch(torch.randint(0, len(dataset), (args.batch_size,)))))
+    in_memory = args.steps * args.batch_size / (time.perf_counter() - start)
+    # Model step alone on pre-loaded batches.
+    ready = [pre(next(batches)) for _ in range(min(args.steps, 4))]
+    start = time.perf_counter()
+    for i in range(args.steps):
+        step(ready[i % len(ready)])
+    model_rate = args.steps * args.batch_size / (time.perf_counter() - start)
+
+    single = {k: v[:1] for k, v in ready[0].items() if k.startswith("observation.")}
+    default_steps = (policy.diffusion if hasattr(policy, "diffusion") else policy).num_inference_steps
+    default_ms = chunk_latency_ms(policy, single, args.chunks)
+    use_ddim(policy, 10)
+    ddim_ms = chunk_latency_ms(policy, single, args.chunks)
+    return Result(
+        name, params, model_rate, end_to_end, data_s / args.steps, in_memory, ddim_ms, default_ms, default_steps
+    )
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--dataset-root", required=True)
+    parser.add_argument("--repo-id", default="local/lift")
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--steps", type=int, default=8, help="timed training steps per measurement")
+    parser.add_argument("--chunks", type=int, default=5, help="timed chunks per latency measurement")
+    parser.add_argument("--num-workers", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--only", choices=["graphddpm", "diffusion"], default=None)
+    parser.add_argument(
+        "--amp", action="store_true", help="bfloat16 autocast for the training step (as --policy.use_amp)"
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
+    candidates = {"graphddpm": graphddpm_config, "diffusion": diffusion_config}
+    results = {n: bench(n, make(meta), meta, args) for n, make in candidates.items() if args.only in (None, n)}
+
+    print(
+        f"\nbatch {args.batch_size}, {args.threads} threads, num_workers {args.num_workers}, amp {args.amp}, "
+        f"load average {os.getloadavg()[0]:.1f}, dataset {args.dataset_root}"
+    )
+    header = f"{'policy':<10} {'params':>10} {'model smp/s':>12} {'e2e smp/s':>10} {'data s/batch':>12} {'in-mem smp/s':>12} {'DDIM-10 ms':>11} {'default ms':>14}"
+    print(header)
+    for r in results.values():
+        print(
+            f"{r.name:<10} {r.params / 1e6:>9.2f}M {r.model_samples_per_s:>12.1f} {r.end_to_end_samples_per_s:>10.1f} "
+            f"{r.data_s_per_batch:>12.3f} {r.in_memory_samples_per_s:>12.1f} {r.chunk_ms_ddim10:>11.1f} {r.chunk_ms_default:>8.1f} (K={r.default_steps})"
+        )
+    if len(results) == 2:
+        g, d = results["graphddpm"], results["diffusion"]
+        print(
+            f"ratios graphddpm/diffusion: model samples/s x{g.model_samples_per_s / d.model_samples_per_s:.1f}, "
+            f"end-to-end x{g.end_to_end_samples_per_s / d.end_to_end_samples_per_s:.1f}, "
+            f"DDIM-10 latency x{g.chunk_ms_ddim10 / d.chunk_ms_ddim10:.2f}, "
+            f"default latency x{g.chunk_ms_default / d.chunk_ms_default:.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

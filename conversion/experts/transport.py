@@ -1,0 +1,235 @@
+"""TwoArmTransport expert (two Pandas, 'opposed'): robot0 lifts the start bin's lid off and sets it down
+beside the bin while robot1 moves the trash cube into the trash bin; robot0 then picks the hammer (payload)
+out of the start bin and holds it out over the gap between the tables, robot1 takes it over and drops it
+into the target bin. The two arms move in lock-step phases (a phase ends when both reached their targets).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conversion.experts.base import (
+    GRIPPER_CLOSED,
+    GRIPPER_OPEN,
+    ArmTarget,
+    Operator,
+    Waypoint,
+    WaypointExpert,
+    nearest_equivalent,
+    quat_xyzw_yaw,
+    rot_z,
+    wrap_angle,
+)
+
+CARRY_Z = 1.05  # above the bins' walls (~0.95)
+LID_DROP = np.array([-0.2, -0.45, 0.87])  # lid handle position when set down on the free half of table 0
+HANDOVER_Z = 1.0
+HANDOVER_Y0 = -0.10  # robot0's grip at the handover (both arms near the end of their reach)
+HANDOVER_GAP = 0.13  # distance along the handle between the two grips
+READY_POSE = np.array([0.0, 0.16, 1.08])  # robot1 waits here for the hammer
+
+# Operators differ in hover height, speed, pauses and gripper closing time; grasp heights, yaws and carry
+# heights are fixed by the objects and the bins' walls (lift_height, grasp_height, yaw_offset are unused).
+PROFICIENT = Operator("proficient", hover_height=0.07, speed=0.7)
+OPERATORS = (
+    PROFICIENT,
+    Operator("slow_careful", hover_height=0.10, speed=0.4, pause_steps=5),
+    Operator("fast_low", hover_height=0.05, speed=0.9, close_steps=10),
+)
+
+
+class TransportExpert(WaypointExpert):
+    """Lid off + trash out (in parallel), then pick the hammer, hand it over, drop it in the target bin."""
+
+    max_steps = 1200
+
+    # --- scene ------------------------------------------------------------------------------------------------
+    def _geom(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        geom = self.env.sim.model.geom_name2id(name)
+        return np.array(self.env.sim.data.geom_xpos[geom]), np.array(self.env.sim.data.geom_xmat[geom]).reshape(3, 3)
+
+    def _hammer(self) -> tuple[np.ndarray, np.ndarray]:
+        """Handle centre and the horizontal unit vector from the handle centre toward the head."""
+        centre, axis = self._hammer_axis()
+        return centre, axis[:2] / np.linalg.norm(axis[:2])
+
+    def _hammer_axis(self) -> tuple[np.ndarray, np.ndarray]:
+        """Handle centre and the handle's 3D unit axis toward the head (a held hammer tilts in the grip)."""
+        centre, rotation = self._geom("payload_handle")
+        head, _ = self._geom("payload_head")
+        axis = rotation[:, 2]
+        return centre, axis if np.dot(axis, head - centre) > 0 else -axis
+
+    def _yaw_across(self, robot: int, bar_axis_xy: np.ndarray, reference: float | None = None) -> float:
+        """Yaw (nearest ``reference``, default the current one) whose fingers close across a bar along ``bar_axis_xy``."""
+        # Finger axis at yaw y is (-sin y, cos y); it is perpendicular to the bar when y = atan2(bar_y, bar_x).
+        yaw = float(np.arctan2(bar_axis_xy[1], bar_axis_xy[0]))
+        return nearest_equivalent(yaw, self.eef_yaw(robot) if reference is None else reference, np.pi)
+
+    # --- plan -------------------------------------------------------------------------------------------------
+    def plan(self, obs: dict) -> list[Waypoint]:
+        op = self.operator
+        frozen: dict = {}
+        natural = [self.eef_yaw(0), self.eef_yaw(1)]
+
+        def hold(robot: int, key: str, gripper: float) -> ArmTarget:
+            """Stay where the arm is when this phase starts."""
+            pos, yaw = frozen.setdefault((key, robot), (self.eef_pos(robot), self.eef_yaw(robot)))
+            return ArmTarget(pos, yaw, gripper)
+
+        # Robot0: the lid handle (a bar along world y).
+        lid_yaw = self._yaw_across(0, np.array([0.0, 1.0]))
+        trash_yaw = nearest_equivalent(quat_xyzw_yaw(obs["trash_quat"]), natural[1], np.pi / 2)
+
+        def lid_handle() -> np.ndarray:
+            return self._geom("transport_start_bin_lid_handle")[0]
+
+        def trash() -> np.ndarray:
+            return self._body("trash_main")
+
+        # Hammer: robot0 grips the handle on the side away from robot1, so the rest sticks out toward robot1.
+        centre, toward_head = self._hammer()
+        head_to_robot1 = toward_head[1] > 0
+        grip0_along = -0.06 if head_to_robot1 else 0.04  # along toward_head, from the handle centre
+        grip1_along = grip0_along + (HANDOVER_GAP if head_to_robot1 else -HANDOVER_GAP)
+        hammer_yaw0 = self._yaw_across(0, toward_head)
+
+        def hammer_point(along: float, follow_tilt: bool = False) -> np.ndarray:
+            """Point on the handle axis; ``follow_tilt`` follows the handle's pitch (a held hammer sags)."""
+            c, axis = self._hammer_axis()
+            if not follow_tilt:
+                axis = np.array([*(axis[:2] / np.linalg.norm(axis[:2])), 0.0])
+            return c + along * axis
+
+        def robot1_side() -> np.ndarray:
+            """Unit vector along the handle pointing from robot0's grip toward robot1's."""
+            _, u = self._hammer()
+            return u if head_to_robot1 else -u
+
+        def handover_target() -> ArmTarget:
+            """robot0 target bringing its grip to the handover point, the handle turned along +y."""
+            grip = hammer_point(grip0_along)
+            side = robot1_side()
+            turn = wrap_angle(np.pi / 2 - np.arctan2(side[1], side[0]))
+            eef = self.eef_pos(0)
+            offset = rot_z(turn) @ (eef - grip)
+            target = np.array([0.0, HANDOVER_Y0, HANDOVER_Z]) + offset
+            return ArmTarget(target, self.eef_yaw(0) + turn, GRIPPER_CLOSED)
+
+        def place_target() -> ArmTarget:
+            """robot1 target putting the hammer's handle centre over the target bin (fixed when first asked:
+            following the swinging hammer would chase it)."""
+            if "place" not in frozen:
+                c, _ = self._hammer()
+                bin_xy = np.asarray(obs["target_bin_pos"])[:2]
+                frozen["place"] = (np.array([*(bin_xy + (self.eef_pos(1) - c)[:2]), CARRY_Z]), self.eef_yaw(1))
+            pos, yaw = frozen["place"]
+            return ArmTarget(pos, yaw, GRIPPER_CLOSED)
+
+        up = np.array([0.0, 0.0, 1.0])
+        hover = op.hover_height
+        phases = [
+            # lid (robot0) and trash (robot1) in parallel
+            Waypoint("high_lid_trash", lambda o: [
+                ArmTarget(lid_handle() + hover * up, lid_yaw, GRIPPER_OPEN),
+                ArmTarget(np.array([*trash()[:2], CARRY_Z]), trash_yaw, GRIPPER_OPEN),
+            ], tolerance=0.02, max_steps=150),
+            Waypoint("hover_lid_trash", lambda o: [
+                ArmTarget(lid_handle() + hover * up, lid_yaw, GRIPPER_OPEN),
+                ArmTarget(trash() + hover * up, trash_yaw, GRIPPER_OPEN),
+            ], tolerance=0.015, hold_steps=op.pause_steps),
+            Waypoint("grasp_lid_trash", lambda o: [
+                ArmTarget(lid_handle(), lid_yaw, GRIPPER_OPEN),
+                ArmTarget(trash(), trash_yaw, GRIPPER_OPEN),
+            ], tolerance=0.006, max_steps=80),
+            Waypoint("close_lid_trash", lambda o: [
+                ArmTarget(lid_handle(), lid_yaw, GRIPPER_CLOSED),
+                ArmTarget(trash(), trash_yaw, GRIPPER_CLOSED),
+            ], tolerance=None, hold_steps=op.close_steps),
+            Waypoint("lift_lid_trash", lambda o: [
+                ArmTarget(np.array([*frozen.setdefault("lid0", lid_handle())[:2], CARRY_Z + 0.05]), lid_yaw, GRIPPER_CLOSED),
+                ArmTarget(np.array([*frozen.setdefault("trash0", trash())[:2], CARRY_Z]), trash_yaw, GRIPPER_CLOSED),
+            ], tolerance=0.02),
+            Waypoint("carry_lid_trash", lambda o: [
+                ArmTarget(np.array([*LID_DROP[:2], CARRY_Z + 0.05]), lid_yaw, GRIPPER_CLOSED),
+                ArmTarget(np.array([*np.asarray(o["trash_bin_pos"])[:2], CARRY_Z]), trash_yaw, GRIPPER_CLOSED),
+            ], tolerance=0.02, max_steps=150),
+            Waypoint("lower_lid", lambda o: [
+                ArmTarget(LID_DROP, lid_yaw, GRIPPER_CLOSED),
+                hold(1, "lower_lid", GRIPPER_OPEN),
+            ], tolerance=0.015, max_steps=80),
+            Waypoint("release_lid", lambda o: [
+                hold(0, "release_lid", GRIPPER_OPEN),
+                hold(1, "release_lid", GRIPPER_OPEN),
+            ], tolerance=None, hold_steps=8),
+            # hammer: robot0 picks it, robot1 gets ready
+            Waypoint("hover_hammer", lambda o: [
+                ArmTarget(np.array([*hammer_point(grip0_along)[:2], CARRY_Z]), hammer_yaw0, GRIPPER_OPEN),
+                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
+            ], tolerance=0.015, hold_steps=op.pause_steps, max_steps=150),
+            Waypoint("above_hammer", lambda o: [
+                ArmTarget(hammer_point(grip0_along) + hover * up, hammer_yaw0, GRIPPER_OPEN),
+                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
+            ], tolerance=0.01),
+            Waypoint("grasp_hammer", lambda o: [
+                ArmTarget(hammer_point(grip0_along), hammer_yaw0, GRIPPER_OPEN),
+                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
+            ], tolerance=0.006, max_steps=80),
+            Waypoint("close_hammer", lambda o: [
+                ArmTarget(hammer_point(grip0_along), hammer_yaw0, GRIPPER_CLOSED),
+                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
+            ], tolerance=None, hold_steps=op.close_steps + op.pause_steps),
+            Waypoint("lift_hammer", lambda o: [
+                ArmTarget(np.array([*frozen.setdefault("hammer0", self.eef_pos(0))[:2], CARRY_Z]), self.eef_yaw(0), GRIPPER_CLOSED),
+                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
+            ], tolerance=0.02),
+            # handover over the gap
+            Waypoint("present_hammer", lambda o: [
+                handover_target(),
+                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
+            ], tolerance=0.006, settle_steps=4, max_steps=200, speed_scale=0.7),
+            Waypoint("above_handover", lambda o: [
+                hold(0, "above_handover", GRIPPER_CLOSED),
+                ArmTarget(hammer_point(grip1_along, follow_tilt=True) + hover * up, self._yaw_across(1, robot1_side(), natural[1]), GRIPPER_OPEN),
+            ], tolerance=0.01, max_steps=150),
+            Waypoint("take_hammer", lambda o: [
+                hold(0, "above_handover", GRIPPER_CLOSED),
+                ArmTarget(hammer_point(grip1_along, follow_tilt=True), self._yaw_across(1, robot1_side(), natural[1]), GRIPPER_OPEN),
+            ], tolerance=0.006, max_steps=80, speed_scale=0.6),
+            Waypoint("close_handover", lambda o: [
+                hold(0, "above_handover", GRIPPER_CLOSED),
+                hold(1, "close_handover", GRIPPER_CLOSED),
+            ], tolerance=None, hold_steps=op.close_steps),
+            Waypoint("release_handover", lambda o: [
+                hold(0, "above_handover", GRIPPER_OPEN),
+                hold(1, "close_handover", GRIPPER_CLOSED),
+            ], tolerance=None, hold_steps=8),
+            Waypoint("retreat0", lambda o: [
+                ArmTarget(frozen[("above_handover", 0)][0] + np.array([0.0, -0.12, 0.06]), frozen[("above_handover", 0)][1], GRIPPER_OPEN),
+                hold(1, "close_handover", GRIPPER_CLOSED),
+            ], tolerance=0.02),
+            # robot1 drops it into the target bin
+            Waypoint("carry_hammer", lambda o: [
+                hold(0, "carry_hammer", GRIPPER_OPEN),
+                place_target(),
+            ], tolerance=0.01, settle_steps=3, max_steps=200),
+            Waypoint("lower_hammer", lambda o: [
+                hold(0, "carry_hammer", GRIPPER_OPEN),
+                ArmTarget(place_target().pos - np.array([0.0, 0.0, 0.12]), place_target().yaw, GRIPPER_CLOSED),
+            ], tolerance=0.015, max_steps=60, speed_scale=0.6),
+            Waypoint("release_hammer", lambda o: [
+                hold(0, "carry_hammer", GRIPPER_OPEN),
+                hold(1, "release_hammer", GRIPPER_OPEN),
+            ], tolerance=None, hold_steps=10),
+            Waypoint("retreat1", lambda o: [
+                hold(0, "carry_hammer", GRIPPER_OPEN),
+                ArmTarget(frozen[("release_hammer", 1)][0] + 0.12 * up, frozen[("release_hammer", 1)][1], GRIPPER_OPEN),
+            ], tolerance=0.02),
+        ]
+        return phases
+
+    def _body(self, name: str) -> np.ndarray:
+        return np.array(self.env.sim.data.body_xpos[self.env.sim.model.body_name2id(name)])
+
+
+EXPERT = TransportExpert

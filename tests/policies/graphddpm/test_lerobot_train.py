@@ -1,0 +1,136 @@
+"""End to end: `lerobot-train --policy.type=graphddpm` (and `--config_path`) on the converted Lift dataset."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from lerobot.datasets import LeRobotDataset
+from lerobot.policies.factory import make_pre_post_processors
+
+from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS, read_topology
+from lerobot_graphdiff.policies.graphddpm.modeling_graphddpm import GraphDDPMPolicy
+
+REPO_ROOT = Path(__file__).resolve().parents[3]
+LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+TINY_ARGS = [
+    "--policy.hidden_dim=32",
+    "--policy.encoder_layers=1",
+    "--policy.denoiser_layers=1",
+    "--policy.num_train_timesteps=10",
+    "--policy.device=cpu",
+    "--policy.push_to_hub=false",
+    "--num_workers=0",
+    "--batch_size=8",
+    "--steps=6",
+    "--save_freq=6",
+    "--log_freq=2",
+    "--wandb.enable=false",
+]
+
+pytestmark = pytest.mark.slow
+
+
+def _train(args: list[str], output_dir: Path) -> str:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    result = subprocess.run(
+        [str(LEROBOT_TRAIN), *args, *TINY_ARGS, f"--output_dir={output_dir}"],
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log[-4000:]
+    return log
+
+
+def _check_checkpoint(output_dir: Path, dataset_root: Path):
+    checkpoint = output_dir / "checkpoints" / "000006" / "pretrained_model"
+    for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json"):
+        assert (checkpoint / name).is_file(), name
+    config = json.loads((checkpoint / "config.json").read_text())
+    assert config["type"] == "graphddpm"
+    assert config["graph_topology"] == read_topology(dataset_root)
+    return checkpoint
+
+
+def _run_checkpoint(checkpoint: Path, dataset: LeRobotDataset) -> torch.Tensor:
+    """Load without the dataset's help and act on one real frame, as lerobot-eval would."""
+    policy = GraphDDPMPolicy.from_pretrained(checkpoint)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    frame = dataset[0]
+    observation = {k: frame[k].unsqueeze(0) for k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)}
+    policy.reset()
+    action = post(policy.select_action(pre(observation)))
+    assert action.shape == (1, 8) and torch.isfinite(action).all()
+    return action
+
+
+def test_lerobot_train_with_policy_type(lift_dataset, tmp_path):
+    log = _train(
+        ["--policy.type=graphddpm", f"--dataset.repo_id={lift_dataset.repo_id}", f"--dataset.root={lift_dataset.root}"],
+        tmp_path / "run",
+    )
+    assert "step:6" in log
+    checkpoint = _check_checkpoint(tmp_path / "run", lift_dataset.root)
+    _run_checkpoint(checkpoint, LeRobotDataset(lift_dataset.repo_id, root=lift_dataset.root))
+
+
+def test_lerobot_train_with_config_path(lift_dataset, tmp_path):
+    config_path = REPO_ROOT / "configs" / "graphddpm_lift.json"
+    assert json.loads(config_path.read_text())["policy"]["type"] == "graphddpm"
+    _train(
+        [
+            f"--config_path={config_path}",
+            f"--dataset.repo_id={lift_dataset.repo_id}",
+            f"--dataset.root={lift_dataset.root}",
+        ],
+        tmp_path / "run",
+    )
+    _check_checkpoint(tmp_path / "run", lift_dataset.root)
+
+
+def test_accelerate_two_cpu_processes(lift_dataset, tmp_path):
+    """`accelerate launch --multi_gpu --num_processes 2` runs 2 gloo DDP processes on a CPU-only machine
+    (`--cpu --num_processes 2` silently runs a single process)."""
+    accelerate = Path(sys.executable).with_name("accelerate")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    output_dir = tmp_path / "run"
+    result = subprocess.run(
+        [
+            str(accelerate),
+            "launch",
+            "--multi_gpu",
+            "--num_processes",
+            "2",
+            "--num_machines",
+            "1",
+            "--mixed_precision",
+            "no",
+            "--dynamo_backend",
+            "no",
+            "-m",
+            "lerobot.scripts.lerobot_train",
+            "--policy.type=graphddpm",
+            f"--dataset.repo_id={lift_dataset.repo_id}",
+            f"--dataset.root={lift_dataset.root}",
+            *TINY_ARGS,
+            f"--output_dir={output_dir}",
+        ],
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log[-4000:]
+    assert "Effective batch size: 8 x 2 = 16" in log, log[-4000:]
+    _check_checkpoint(output_dir, lift_dataset.root)

@@ -1,0 +1,52 @@
+"""Geometric treatment of node positions and stats flooring (shared graph processor steps)."""
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.graph.spec import get_task_spec
+from lerobot_graphdiff.policies.graph_processors import (
+    GraphObservationProcessorStep,
+    base_node_indices,
+    floor_stats_range,
+    isotropic_position_scale,
+)
+
+
+def test_base_nodes_of_each_task():
+    assert base_node_indices(get_task_spec("Lift").to_dict()) == [0]
+    assert base_node_indices(get_task_spec("TwoArmTransport").to_dict()) == [0, 9]
+
+
+def test_isotropic_scale_from_pooled_and_per_node_stats():
+    pooled = {"mean": np.array([5.0, 1.0, 0.0]), "std": np.array([0.3, 0.4, 0.0])}
+    assert isotropic_position_scale(pooled, [0]) == pytest.approx(0.5)  # translation does not matter
+    per_node = {"mean": np.array([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0]]), "std": np.zeros((2, 3))}
+    assert isotropic_position_scale(per_node, [0]) == pytest.approx(np.sqrt((0 + 25) / 2))
+    with pytest.raises(ValueError, match="degenerate"):
+        isotropic_position_scale({"mean": np.zeros(3), "std": np.zeros(3)}, [0])
+
+
+def test_positions_lose_translation_and_keep_shape():
+    step = GraphObservationProcessorStep(origin_nodes=[0, 9], scale=2.0)
+    positions = torch.randn(4, 2, 21, 3)  # (B, T, N, 3), Transport
+    shift = torch.tensor([1.0, -2.0, 3.0])
+    out = step.observation({OBS_NODE_POSITIONS: positions.clone()})[OBS_NODE_POSITIONS]
+    moved = step.observation({OBS_NODE_POSITIONS: positions + shift})[OBS_NODE_POSITIONS]
+    torch.testing.assert_close(out, moved, rtol=1e-5, atol=1e-5)
+    origin = positions[..., [0, 9], :].mean(dim=-2, keepdim=True)
+    torch.testing.assert_close(out, (positions - origin) / 2.0)
+    # an unbatched single frame gets a batch dimension, features included
+    single = step.observation({OBS_NODE_POSITIONS: positions[0, 0], OBS_NODE_FEATURES: torch.zeros(21, 7)})
+    assert single[OBS_NODE_POSITIONS].shape == (1, 21, 3) and single[OBS_NODE_FEATURES].shape == (1, 21, 7)
+    with pytest.raises(ValueError, match="no scale"):
+        GraphObservationProcessorStep(origin_nodes=[0]).observation({OBS_NODE_POSITIONS: positions})
+
+
+def test_stats_floor_widens_only_near_constant_entries():
+    stats = {"min": np.array([-1.0, 0.0]), "max": np.array([1.0, 1e-6]), "std": np.array([0.5, 1e-7])}
+    out = floor_stats_range(stats, 0.1)
+    np.testing.assert_allclose(out["min"], [-1.0, 0.5e-6 - 0.05], rtol=1e-6)
+    np.testing.assert_allclose(out["max"], [1.0, 0.5e-6 + 0.05], rtol=1e-6)
+    np.testing.assert_allclose(out["std"], [0.5, 0.05])
