@@ -127,7 +127,6 @@ def main(argv: list[str] | None = None) -> int:
             f"--batch_size={size.batch_size}",
             f"--save_freq={steps}",
             f"--log_freq={max(1, steps // 20)}",
-            "--eval_freq=0",
             *size.policy_overrides,
         ],
         out / "logs" / "train.log",
