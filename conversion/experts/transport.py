@@ -190,11 +190,11 @@ class TransportExpert(WaypointExpert):
             ], tolerance=0.006, settle_steps=4, max_steps=200, speed_scale=0.7),
             Waypoint("above_handover", lambda o: [
                 hold(0, "above_handover", GRIPPER_CLOSED),
-                ArmTarget(hammer_point(grip1_along, follow_tilt=True) + hover * up, self._yaw_across(1, robot1_side(), natural[1]), GRIPPER_OPEN),
+                ArmTarget(hammer_point(grip1_along) + hover * up, self._yaw_across(1, robot1_side(), natural[1]), GRIPPER_OPEN),
             ], tolerance=0.01, max_steps=150),
             Waypoint("take_hammer", lambda o: [
                 hold(0, "above_handover", GRIPPER_CLOSED),
-                ArmTarget(hammer_point(grip1_along, follow_tilt=True), self._yaw_across(1, robot1_side(), natural[1]), GRIPPER_OPEN),
+                ArmTarget(hammer_point(grip1_along), self._yaw_across(1, robot1_side(), natural[1]), GRIPPER_OPEN),
             ], tolerance=0.006, max_steps=80, speed_scale=0.6),
             Waypoint("close_handover", lambda o: [
                 hold(0, "above_handover", GRIPPER_CLOSED),
