@@ -124,12 +124,33 @@ def _staging_directory(output: Path):
         shutil.rmtree(staging, ignore_errors=True)
 
 
+GRAPH_COLUMNS = (OBS_NODE_POSITIONS, OBS_NODE_FEATURES)
+
+
 @dataclass
 class _WrittenEpisodes:
     episodes: list[dict] = field(default_factory=list)
     skipped: dict[str, str] = field(default_factory=dict)
     num_frames: int = 0
     clipped_frames: float = 0.0
+    graph_columns: dict[str, list[np.ndarray]] = field(default_factory=lambda: {k: [] for k in GRAPH_COLUMNS})
+
+
+def _write_per_node_stats(root: Path, graph_columns: dict[str, list[np.ndarray]]) -> None:
+    """Replace LeRobot's stats of the (N, C) graph columns, pooled over nodes, by per-node (N, C) stats.
+
+    Pooled stats give one range to every joint angle, the finger positions and the objects' zero entries;
+    per-node stats let the normalizer scale each node's channels by their own range.
+    """
+    from lerobot.datasets.compute_stats import get_feature_stats
+    from lerobot.datasets.io_utils import load_stats, write_stats
+
+    stats = load_stats(root)
+    for key, chunks in graph_columns.items():
+        values = np.concatenate(chunks)  # (T, N, C); LeRobot's stats take (samples, features)
+        flat = get_feature_stats(values.reshape(len(values), -1), axis=0, keepdims=False)
+        stats[key] = {k: v if k == "count" else v.reshape(values.shape[1:]) for k, v in flat.items()}
+    write_stats(stats, root)
 
 
 def _write_episodes(dataset, source: RobomimicFile, names: list[str], skip_bad_demos: bool, progress: bool):
@@ -157,6 +178,8 @@ def _write_episodes(dataset, source: RobomimicFile, names: list[str], skip_bad_d
                 {"episode_index": index, "demo": name, "num_frames": demo.num_frames, "masks": in_masks}
             )
             out.num_frames += demo.num_frames
+            out.graph_columns[OBS_NODE_POSITIONS].append(arrays.node_positions)
+            out.graph_columns[OBS_NODE_FEATURES].append(arrays.node_features)
             out.clipped_frames += arrays.clipped_fraction * demo.num_frames
     if not out.episodes:
         raise RobomimicFormatError(source.path, "every demo was skipped: nothing to write")
@@ -207,6 +230,7 @@ def convert_robomimic_file(
             # Also on errors: LeRobot's open writers, left to garbage collection, would flush their buffers
             # into the staging directory after it has been removed.
             dataset.finalize()
+        _write_per_node_stats(root, written.graph_columns)
         loop_seconds = time.perf_counter() - loop_start
         write_topology(root, spec)
         info = {

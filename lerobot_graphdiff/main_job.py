@@ -114,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
 
+    from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
+
+    train_episodes = episodes_in_mask(dataset_root, "train")  # the valid demos stay held out for metrics
     print(f"[3/4] training GraphDDPM for {steps} steps (log: {out / 'logs' / 'train.log'})", flush=True)
     train_dir = out / "train"
     _run(
@@ -122,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             f"--config_path={args.config}",
             f"--dataset.repo_id={repo_id}",
             f"--dataset.root={dataset_root}",
+            f"--dataset.episodes={json.dumps(train_episodes)}",
             f"--output_dir={train_dir}",
             f"--steps={steps}",
             f"--batch_size={size.batch_size}",

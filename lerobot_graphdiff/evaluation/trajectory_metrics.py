@@ -57,6 +57,37 @@ def held_out_episodes(root: Path, split: str = "valid") -> list[int]:
     return episodes
 
 
+def episodes_in_mask(root: Path, mask: str) -> list[int]:
+    """Episode indices whose source demo is in robomimic's ``mask/<mask>`` (``train`` / ``valid``)."""
+    return held_out_episodes(root, mask)
+
+
+def check_not_trained_on(checkpoint: Path, root: Path, repo_id: str, episodes: list[int]) -> None:
+    """Refuse to score ``episodes`` of a dataset the checkpoint was trained on (from its train_config.json).
+
+    lerobot-train uses every episode unless ``--dataset.episodes`` is given, validation ones included.
+    """
+    train_config = Path(checkpoint) / "train_config.json"
+    if not train_config.is_file():
+        raise FileNotFoundError(
+            f"{train_config} not found: without it the training episodes are unknown and the metrics could be "
+            "computed on training samples; evaluate a checkpoint written by lerobot-train"
+        )
+    dataset = json.loads(train_config.read_text())["dataset"]
+    same_root = dataset.get("root") and Path(dataset["root"]).resolve() == Path(root).resolve()
+    if not same_root and dataset.get("repo_id") != repo_id:
+        return  # trained on another dataset: nothing of this one was seen
+    trained = dataset.get("episodes")
+    if trained is None:
+        raise ValueError(
+            f"{checkpoint} was trained on every episode of {root}, validation included: retrain with "
+            f"--dataset.episodes='{episodes_in_mask(root, 'train')}'"
+        )
+    leaked = sorted(set(trained) & set(episodes))
+    if leaked:
+        raise ValueError(f"{checkpoint} was trained on held-out episodes {leaked}")
+
+
 def load_policy(checkpoint: str | Path, device: str = "cpu"):
     """(policy, preprocessor, postprocessor) of a saved LeRobot checkpoint (``pretrained_model`` dir)."""
     from lerobot.configs.policies import PreTrainedConfig
@@ -91,8 +122,9 @@ def evaluate_trajectory_metrics(
 
     root = Path(root)
     repo_id = repo_id or f"local/{root.name}"
-    policy, pre, post = load_policy(checkpoint, device)
     episodes = held_out_episodes(root, split)
+    check_not_trained_on(Path(checkpoint), root, repo_id, episodes)
+    policy, pre, post = load_policy(checkpoint, device)
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     delta = resolve_delta_timestamps(policy.config, meta) or {}
     delta.pop("action", None)  # ground truth is read per window below, aligned with the returned chunk

@@ -49,8 +49,11 @@ def test_stats_cover_every_column(dataset):
     for key in (OBS_STATE, OBS_ENV_STATE, OBS_NODE_POSITIONS, OBS_NODE_FEATURES, ACTION):
         stats = dataset.meta.stats[key]
         assert {"mean", "std", "min", "max"} <= set(stats)
-        # LeRobot reduces over frames (and nodes, for the (N, C) graph columns): one value per channel
-        assert np.asarray(stats["mean"]).shape == tuple(dataset.meta.features[key]["shape"][-1:])
+        # vectors: one value per entry; graph columns: per node and channel (not pooled over nodes)
+        assert np.asarray(stats["mean"]).shape == tuple(dataset.meta.features[key]["shape"])
+    positions = np.stack([np.asarray(p) for p in dataset.hf_dataset[OBS_NODE_POSITIONS]])
+    assert np.allclose(dataset.meta.stats[OBS_NODE_POSITIONS]["mean"], positions.mean(axis=0), atol=1e-5)
+    assert np.allclose(dataset.meta.stats[OBS_NODE_POSITIONS]["max"], positions.max(axis=0), atol=1e-6)
     assert np.all(np.asarray(dataset.meta.stats[ACTION]["max"]) <= 1.0)
     assert np.all(np.asarray(dataset.meta.stats[ACTION]["min"]) >= -1.0)
 
