@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         f"--seed={args.seed}",
         "--policy.device=cpu",
         f"--output_dir={eval_dir}",
+        *EVAL_POLICY_OVERRIDES,
     ]
     if size.episode_length:
         eval_cmd.append(f"--env.episode_length={size.episode_length}")
@@ -163,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"dataset              {dataset_root}")
     print(f"checkpoint           {checkpoint}")
     print(f"success rate         {info['pc_success']:.1f} % over {episodes} episodes (seed {args.seed})")
-    print(f"inference latency    {latency:.1f} ms per action chunk (CPU)")
+    print(f"inference latency    {latency:.1f} ms per action chunk (CPU, DDIM-10)")
     print(f"eval time            {info['eval_s']:.0f} s ({60 * episodes / max(info['eval_s'], 1e-9):.1f} episodes/min)")
     print(f"videos               {eval_dir / 'videos'}")
     print(f"total                {(time.perf_counter() - start) / 60:.1f} min")
@@ -171,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _chunk_latency_ms(checkpoint: Path, repeats: int = 10) -> float:
-    """Median wall time of one ``predict_action_chunk`` on a dataset-shaped observation."""
+    """Median wall time of one ``predict_action_chunk`` on a dataset-shaped observation, with the eval sampler."""
     import torch
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
@@ -179,7 +180,9 @@ def _chunk_latency_ms(checkpoint: Path, repeats: int = 10) -> float:
     import lerobot_graphdiff  # noqa: F401  registers the policy types
 
     cfg = PreTrainedConfig.from_pretrained(checkpoint)
-    policy = get_policy_class(cfg.type).from_pretrained(checkpoint).eval()
+    for key, value in EVAL_SAMPLER.items():
+        setattr(cfg, key, value)
+    policy = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).eval()
     batch = {key: torch.zeros(1, cfg.n_obs_steps, *feature.shape) for key, feature in cfg.input_features.items()}
     times = []
     with torch.no_grad():

@@ -94,12 +94,11 @@ class TransportExpert(WaypointExpert):
         grip1_along = grip0_along + (HANDOVER_GAP if head_to_robot1 else -HANDOVER_GAP)
         hammer_yaw0 = self._yaw_across(0, toward_head)
 
-        def hammer_point(along: float, follow_tilt: bool = False) -> np.ndarray:
-            """Point on the handle axis; ``follow_tilt`` follows the handle's pitch (a held hammer sags)."""
-            c, axis = self._hammer_axis()
-            if not follow_tilt:
-                axis = np.array([*(axis[:2] / np.linalg.norm(axis[:2])), 0.0])
-            return c + along * axis
+        def hammer_point(along: float) -> np.ndarray:
+            """Point ``along`` m from the handle centre toward the head, horizontally (following the pitch a
+            held hammer sags by made robot1 grasp lower and stretch into a singularity: 56% vs 95% success)."""
+            c, u = self._hammer()
+            return c + along * np.array([*u, 0.0])
 
         def robot1_side() -> np.ndarray:
             """Unit vector along the handle pointing from robot0's grip toward robot1's."""
