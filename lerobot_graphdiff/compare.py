@@ -1,0 +1,317 @@
+"""``graphdiff-compare``: GraphDDPM and LeRobot's built-in ``diffusion`` policy side by side.
+
+The ``graphdiff-main`` pipeline, run once for the data and twice for training: the same scripted demos and
+LeRobotDataset (train split), GraphDDPM from ``configs/graphddpm_lift.json`` and ``diffusion`` with the
+Diffusion Policy settings used for comparisons (state-only: ``observation.state`` +
+``observation.environment_state``; horizon 16, 8 action steps, 2 observation steps, U-Net 256-512-1024 with a
+256-d step embedding, MIN_MAX normalization of the environment state too), both for the same number of steps
+with the same batch size, data workers and training seed. Every checkpoint is evaluated by ``lerobot-eval``
+on the same seeded episodes with the same sampler (DDIM-10), and the success rates are printed next to each
+other (and written to ``compare.json``) at
+
+- **equal training steps**: both final checkpoints;
+- **equal training wall-clock**: GraphDDPM's final checkpoint against the last diffusion checkpoint whose
+  training time had not yet exceeded GraphDDPM's (diffusion is the slower one per step).
+
+Training time is measured from the train log, identically for both policies: lerobot-train logs, every
+``log_freq`` steps, the mean update time (``updt_s``) and data time (``data_s``, loading + preprocessing) per
+step over that window; the time at step ``s`` is the sum of ``log_freq * (updt_s + data_s)`` over the windows
+up to ``s``. It counts the optimisation loop only (first-batch worker start-up included), not process
+start-up, dataset loading or checkpoint writing, so diffusion's frequent checkpoints cost it nothing.
+``log_freq`` divides the checkpoint interval, so every checkpoint's time is known exactly. To bound disk use
+(a diffusion checkpoint is ~0.8 GB with its optimizer state) only two diffusion checkpoints are kept while
+it trains: the newest and the equal-wall-clock candidate.
+
+Caveat: the equal-wall-clock diffusion checkpoint is an intermediate one of a run scheduled for the full step
+count (its cosine learning rate has not decayed yet), which is what a user stopping that run early gets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
+from lerobot_graphdiff.main_job import (
+    DEFAULT_CONFIG,
+    EVAL_SAMPLER,
+    FULL,
+    QUICK,
+    PreparedData,
+    chunk_latency_ms,
+    evaluate_policy,
+    fresh_output_dir,
+    prepare_data,
+    train_policy,
+)
+
+COMPARE_TASKS = ("Lift", "NutAssemblySquare")
+DIFFUSION_ARGS = (
+    "--policy.type=diffusion",
+    "--policy.horizon=16",
+    "--policy.n_action_steps=8",
+    "--policy.n_obs_steps=2",
+    # LeRobot's default mapping has no ENV entry: the environment state would go in unnormalized.
+    '--policy.normalization_mapping={"VISUAL": "MEAN_STD", "STATE": "MIN_MAX", "ENV": "MIN_MAX", "ACTION": "MIN_MAX"}',
+    "--policy.push_to_hub=false",
+)
+FULL_DIFFUSION_NET = ("--policy.down_dims=[256,512,1024]", "--policy.diffusion_step_embed_dim=256")
+QUICK_DIFFUSION_NET = ("--policy.down_dims=[16,32,64]", "--policy.diffusion_step_embed_dim=16")
+
+_UPDATE_S = re.compile(r"updt_s:([\d.]+)")
+_DATA_S = re.compile(r"data_s:([\d.]+)")
+_CHECKPOINT = re.compile(r"Checkpoint policy after step (\d+)")
+
+
+@dataclass
+class ComparisonRow:
+    """One evaluated checkpoint of the comparison table."""
+
+    policy: str
+    comparison: str  # "reference", "equal steps" or "equal wall-clock"
+    train_steps: int
+    train_seconds: float
+    success_pc: float
+    chunk_latency_ms: float
+    checkpoint: str
+    eval_dir: str
+
+
+def diffusion_policy_args(data: PreparedData, quick: bool, num_workers: int, seed: int) -> list[str]:
+    """lerobot-train flags for state-only ``diffusion`` on ``data`` (``--quick``: a tiny U-Net).
+
+    ``diffusion`` conditions on ``observation.state`` + the ENV feature only, but every other
+    ``observation.*`` column (our ``observation.graph.*``) would still enter its config and normalizer:
+    ``--policy.input_features`` restricts the inputs to the two state vectors, with the dataset's shapes.
+    """
+    info = json.loads((data.dataset_root / "meta" / "info.json").read_text())["features"]
+    inputs = {
+        OBS_STATE: {"type": "STATE", "shape": list(info[OBS_STATE]["shape"])},
+        OBS_ENV_STATE: {"type": "ENV", "shape": list(info[OBS_ENV_STATE]["shape"])},
+    }
+    return [
+        *DIFFUSION_ARGS,
+        *(QUICK_DIFFUSION_NET if quick else FULL_DIFFUSION_NET),
+        f"--policy.input_features={json.dumps(inputs)}",
+        f"--num_workers={num_workers}",
+        f"--seed={seed}",
+    ]
+
+
+def training_clock(log_text: str, log_freq: int) -> dict[int, float]:
+    """Training seconds elapsed at every logged step of a lerobot-train log written with ``log_freq``.
+
+    Each metrics line holds the window's mean ``updt_s`` and ``data_s`` per step; lines are counted rather
+    than their ``step:`` field read, which lerobot rounds (``step:6K``).
+    """
+    clock, step, elapsed = {}, 0, 0.0
+    for line in log_text.splitlines():
+        update, data = _UPDATE_S.search(line), _DATA_S.search(line)
+        if update and data:
+            step += log_freq
+            elapsed += log_freq * (float(update[1]) + float(data[1]))
+            clock[step] = elapsed
+    return clock
+
+
+def equal_time_step(clock: dict[int, float], checkpoint_steps: list[int], budget_s: float) -> int:
+    """The last checkpoint step whose training time is within ``budget_s`` (the first one if none is)."""
+    within = [s for s in checkpoint_steps if clock[s] <= budget_s]
+    return max(within) if within else min(checkpoint_steps)
+
+
+def checkpoint_steps(train_dir: Path) -> list[int]:
+    """Steps of the checkpoints saved under ``train_dir/checkpoints`` (``last`` is a link to one of them)."""
+    root = train_dir / "checkpoints"
+    return sorted(int(p.name) for p in root.iterdir() if p.name.isdigit()) if root.is_dir() else []
+
+
+class CheckpointPruner:
+    """``on_line`` hook of a training run: when a checkpoint starts, delete the finished ones that are neither
+    the equal-wall-clock candidate for ``budget_s`` nor the newest."""
+
+    def __init__(self, train_dir: Path, log: Path, log_freq: int, budget_s: float):
+        self.train_dir, self.log, self.log_freq, self.budget_s = train_dir, log, log_freq, budget_s
+
+    def __call__(self, line: str) -> None:
+        match = _CHECKPOINT.search(line)
+        if not match:
+            return
+        newest = int(match[1])
+        clock = training_clock(self.log.read_text(), self.log_freq)
+        finished = [s for s in checkpoint_steps(self.train_dir) if s < newest]
+        timed = [s for s in [*finished, newest] if s in clock]
+        keep = {newest, equal_time_step(clock, timed, self.budget_s)} if timed else {newest}
+        for step in finished:
+            if step not in keep:
+                shutil.rmtree(checkpoint_dir(self.train_dir, step), ignore_errors=True)
+
+
+def checkpoint_dir(train_dir: Path, step: int) -> Path:
+    """The folder of the checkpoint saved after ``step`` (lerobot zero-pads the step to >= 6 digits)."""
+    matches = [p for p in (train_dir / "checkpoints").iterdir() if p.name.isdigit() and int(p.name) == step]
+    if not matches:
+        raise FileNotFoundError(f"no checkpoint for step {step} under {train_dir / 'checkpoints'}")
+    return matches[0]
+
+
+def _largest_divisor_at_most(n: int, limit: int) -> int:
+    return max(d for d in range(1, max(1, limit) + 1) if n % d == 0)
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.1f} s"
+
+
+def format_table(rows: list[ComparisonRow]) -> str:
+    """The comparison as a fixed-width text table."""
+    lines = [f"{'policy':<32}{'train steps':>12}{'train time':>13}{'success %':>11}{'chunk latency':>16}"]
+    for row in rows:
+        name = row.policy if row.comparison == "reference" else f"{row.policy} ({row.comparison})"
+        lines.append(
+            f"{name:<32}{row.train_steps:>12}{_duration(row.train_seconds):>13}{row.success_pc:>11.1f}"
+            f"{row.chunk_latency_ms:>13.1f} ms"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="graphdiff-compare", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="Lift", choices=COMPARE_TASKS)
+    parser.add_argument("--output-dir", type=Path, default=None, help="default: outputs/compare/<task>")
+    parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes; the numbers mean nothing")
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="GraphDDPM lerobot-train JSON config")
+    parser.add_argument("--train-steps", type=int, default=None, help="for both policies")
+    parser.add_argument("--num-demos", type=int, default=None)
+    parser.add_argument("--eval-episodes", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
+    parser.add_argument(
+        "--diffusion-checkpoints", type=int, default=120, help="diffusion checkpoints over its run (time resolution)"
+    )
+    args = parser.parse_args(argv)
+    size = QUICK if args.quick else FULL
+    num_demos = args.num_demos or size.num_demos
+    steps = args.train_steps or size.train_steps
+    episodes = args.eval_episodes or size.eval_episodes
+    out = fresh_output_dir(args.output_dir or Path("outputs/compare") / args.task.lower())
+    logs = out / "logs"
+    train_config = json.loads(args.config.read_text())
+    # Both policies get GraphDDPM's data workers and training seed; --quick uses no worker (its start-up,
+    # ~20 s on 2 cores, would dominate a few-step run).
+    num_workers = 0 if args.quick else train_config["num_workers"]
+    start = time.perf_counter()
+
+    data = prepare_data(args.task, num_demos, out, num_stages=5)
+
+    print(f"[3/5] training GraphDDPM for {steps} steps (log: {logs / 'train_graphddpm.log'})", flush=True)
+    graph_log_freq = _largest_divisor_at_most(steps, steps // 20)
+    graph_checkpoint = train_policy(
+        data,
+        out / "train" / "graphddpm",
+        logs / "train_graphddpm.log",
+        steps=steps,
+        batch_size=size.batch_size,
+        policy_args=[f"--config_path={args.config}", *size.policy_overrides, f"--num_workers={num_workers}"],
+        log_freq=graph_log_freq,
+    )
+    graph_seconds = training_clock((logs / "train_graphddpm.log").read_text(), graph_log_freq)[steps]
+
+    save_freq = max(1, steps // args.diffusion_checkpoints)
+    diffusion_log_freq = math.gcd(save_freq, steps)
+    diffusion_dir, diffusion_log = out / "train" / "diffusion", logs / "train_diffusion.log"
+    print(
+        f"[4/5] training diffusion for {steps} steps, a checkpoint every {save_freq} (log: {diffusion_log})",
+        flush=True,
+    )
+    diffusion_final = train_policy(
+        data,
+        diffusion_dir,
+        diffusion_log,
+        steps=steps,
+        batch_size=size.batch_size,
+        policy_args=diffusion_policy_args(data, args.quick, num_workers, train_config["seed"]),
+        save_freq=save_freq,
+        log_freq=diffusion_log_freq,
+        on_line=CheckpointPruner(diffusion_dir, diffusion_log, diffusion_log_freq, graph_seconds),
+    )
+    diffusion_clock = training_clock(diffusion_log.read_text(), diffusion_log_freq)
+    same_time_step = equal_time_step(diffusion_clock, checkpoint_steps(diffusion_dir), graph_seconds)
+    if diffusion_clock[same_time_step] > graph_seconds:
+        print(f"  note: diffusion's first checkpoint already took longer than GraphDDPM's {graph_seconds:.0f} s")
+
+    print(f"[5/5] evaluating {episodes} seeded episodes per checkpoint (seed {args.seed})", flush=True)
+    candidates = [
+        ("GraphDDPM", "reference", steps, graph_seconds, graph_checkpoint, "graphddpm"),
+        ("Diffusion", "equal steps", steps, diffusion_clock[steps], diffusion_final, "diffusion_equal_steps"),
+    ]
+    if same_time_step != steps:
+        candidates.append(
+            (
+                "Diffusion",
+                "equal wall-clock",
+                same_time_step,
+                diffusion_clock[same_time_step],
+                checkpoint_dir(diffusion_dir, same_time_step) / "pretrained_model",
+                "diffusion_equal_time",
+            )
+        )
+    rows, latencies = [], {}
+    for policy, comparison, train_steps, seconds, checkpoint, name in candidates:
+        info = evaluate_policy(
+            checkpoint,
+            args.task,
+            out / "eval" / name,
+            logs / f"eval_{name}.log",
+            episodes=episodes,
+            batch_size=size.eval_batch_size,
+            seed=args.seed,
+            episode_length=size.episode_length,
+        )
+        if policy not in latencies:  # the chunk latency depends on the architecture, not the weights
+            latencies[policy] = chunk_latency_ms(checkpoint)
+        rows.append(
+            ComparisonRow(
+                policy,
+                comparison,
+                train_steps,
+                seconds,
+                info["pc_success"],
+                latencies[policy],
+                str(checkpoint),
+                str(out / "eval" / name),
+            )
+        )
+    if same_time_step == steps:  # diffusion finished within GraphDDPM's time: its final checkpoint is both
+        rows.append(ComparisonRow(**{**asdict(rows[1]), "comparison": "equal wall-clock"}))
+
+    summary = {
+        "task": args.task,
+        "quick": args.quick,
+        "num_demos": data.generation.num_demos,
+        "train_episodes": len(data.train_episodes),
+        "batch_size": size.batch_size,
+        "eval_episodes": episodes,
+        "eval_seed": args.seed,
+        "eval_sampler": EVAL_SAMPLER,
+        "train_time": "sum over log windows of log_freq * (updt_s + data_s) from the lerobot-train log",
+        "dataset": str(data.dataset_root),
+        "rows": [asdict(row) for row in rows],
+    }
+    (out / "compare.json").write_text(json.dumps(summary, indent=2))
+    print(f"\n== graphdiff-compare summary: {args.task} ({'quick smoke test' if args.quick else 'full run'}) ==")
+    print(f"{episodes} eval episodes (seed {args.seed}), DDIM-10, {len(data.train_episodes)} training episodes")
+    print(format_table(rows))
+    print(f"json                 {out / 'compare.json'}")
+    print(f"total                {(time.perf_counter() - start) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
