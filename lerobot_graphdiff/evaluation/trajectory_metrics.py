@@ -46,6 +46,28 @@ class TrajectoryMetrics:
     num_samples: int
 
 
+@dataclass
+class WindowMetrics:
+    sample_errors: np.ndarray  # (K,) MSE of each sample against the ground truth
+    waypoint_variance: float
+    smoothness: float
+    smoothness_ground_truth: float
+
+
+def window_metrics(pred: np.ndarray, truth: np.ndarray) -> WindowMetrics:
+    """Metrics of K sampled chunks ``pred`` (K, L, A) against the dataset's actions ``truth`` (L, A)."""
+
+    def total_variation(x: np.ndarray) -> float:
+        return float(np.abs(np.diff(x, axis=-2)).sum(axis=-1).mean()) if x.shape[-2] > 1 else float("nan")
+
+    return WindowMetrics(
+        sample_errors=((pred - truth[None]) ** 2).mean(axis=(1, 2)),
+        waypoint_variance=float(pred.var(axis=0).mean()),
+        smoothness=total_variation(pred),
+        smoothness_ground_truth=total_variation(truth),
+    )
+
+
 def held_out_episodes(root: Path, split: str = "valid") -> list[int]:
     """Episode indices whose source demo is in robomimic's ``mask/<split>``."""
     path = Path(root) / CONVERSION_INFO_FILE
@@ -149,13 +171,12 @@ def evaluate_trajectory_metrics(
                 chunk = post(policy.predict_action_chunk(pre(_observation_batch(item, obs_keys, num_samples))))
             pred = chunk.detach().cpu().numpy().astype(np.float64)  # (K, L, A)
             length = min(pred.shape[1], len(rows) - offset)
-            truth = actions[rows[offset : offset + length]]
-            pred = pred[:, :length]
-            errors.extend(((pred - truth[None]) ** 2).mean(axis=(1, 2)).tolist())
-            variances.append(pred.var(axis=0).mean())
+            window = window_metrics(pred[:, :length], actions[rows[offset : offset + length]])
+            errors.extend(window.sample_errors.tolist())
+            variances.append(window.waypoint_variance)
             if length > 1:
-                smooth.append(np.abs(np.diff(pred, axis=1)).sum(axis=2).mean())
-                smooth_gt.append(np.abs(np.diff(truth, axis=0)).sum(axis=1).mean())
+                smooth.append(window.smoothness)
+                smooth_gt.append(window.smoothness_ground_truth)
     errors = np.asarray(errors)
     return TrajectoryMetrics(
         mse=float(errors.mean()),

@@ -1,0 +1,101 @@
+"""Trajectory metrics: the definitions on known arrays, and graphdiff-metrics on a real tiny checkpoint."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_graphdiff.evaluation.trajectory_metrics import (
+    episodes_in_mask,
+    evaluate_trajectory_metrics,
+    main,
+    window_metrics,
+)
+
+
+def test_window_metrics_definitions():
+    truth = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]])  # (L=3, A=2)
+    pred = np.stack([truth, truth + 1.0])  # sample 0 exact, sample 1 off by one everywhere
+    m = window_metrics(pred, truth)
+    assert np.allclose(m.sample_errors, [0.0, 1.0])
+    assert m.waypoint_variance == pytest.approx(0.25)  # two samples 1 apart: variance 0.25 per waypoint
+    assert m.smoothness_ground_truth == pytest.approx((1.0 + 2.0) / 2)  # |steps| summed over dims, mean over h
+    assert m.smoothness == pytest.approx(m.smoothness_ground_truth)  # a constant offset changes no velocity step
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(lift_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("metrics_train")
+    train = episodes_in_mask(lift_dataset.root, "train")
+    cmd = [
+        str(Path(sys.executable).with_name("lerobot-train")),
+        "--policy.type=graphddpm",
+        f"--dataset.repo_id={lift_dataset.repo_id}",
+        f"--dataset.root={lift_dataset.root}",
+        f"--dataset.episodes={json.dumps(train)}",
+        "--policy.hidden_dim=32",
+        "--policy.encoder_layers=1",
+        "--policy.denoiser_layers=1",
+        "--policy.num_train_timesteps=10",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--steps=2",
+        "--batch_size=4",
+        "--num_workers=0",
+        "--save_freq=2",
+        f"--output_dir={out / 'run'}",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    return out / "run" / "checkpoints" / "000002" / "pretrained_model"
+
+
+@pytest.mark.slow
+def test_metrics_on_held_out_episodes(lift_dataset, tiny_checkpoint, tmp_path):
+    valid = episodes_in_mask(lift_dataset.root, "valid")
+    assert valid and not set(valid) & set(episodes_in_mask(lift_dataset.root, "train"))
+    metrics = evaluate_trajectory_metrics(
+        tiny_checkpoint, lift_dataset.root, lift_dataset.repo_id, num_samples=3, stride=15
+    )
+    assert metrics.num_episodes == len(valid) and metrics.num_windows > 0 and metrics.num_samples == 3
+    for value in (metrics.mse, metrics.sigma_e, metrics.smoothness, metrics.inference_ms):
+        assert np.isfinite(value) and value >= 0
+    assert metrics.waypoint_variance > 0  # independent samples of a diffusion policy differ
+
+    out = tmp_path / "metrics.json"
+    assert (
+        main(
+            [
+                "--checkpoint",
+                str(tiny_checkpoint),
+                "--root",
+                str(lift_dataset.root),
+                "--repo-id",
+                lift_dataset.repo_id,
+                "--num-samples",
+                "2",
+                "--stride",
+                "20",
+                "--output",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert json.loads(out.read_text())["num_samples"] == 2
+
+
+@pytest.mark.slow
+def test_checkpoint_trained_on_validation_episodes_is_refused(lift_dataset, tiny_checkpoint, tmp_path):
+    leaked = tmp_path / "leaked"
+    shutil.copytree(tiny_checkpoint, leaked)
+    config = json.loads((leaked / "train_config.json").read_text())
+    config["dataset"]["episodes"] = None  # lerobot-train's default: every episode
+    (leaked / "train_config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match="validation included"):
+        evaluate_trajectory_metrics(leaked, lift_dataset.root, lift_dataset.repo_id)
+    assert main(["--checkpoint", str(leaked), "--root", str(lift_dataset.root), "--repo-id", lift_dataset.repo_id]) == 2
