@@ -153,9 +153,10 @@ def _write_per_node_stats(root: Path, graph_columns: dict[str, list[np.ndarray]]
     write_stats(stats, root)
 
 
-def _write_episodes(dataset, source: RobomimicFile, names: list[str], skip_bad_demos: bool, progress: bool):
+def _write_episodes(
+    dataset, source: RobomimicFile, replayer: StateReplayer, names: list[str], skip_bad_demos: bool, progress: bool
+) -> _WrittenEpisodes:
     """Replay and save every demo as one episode; returns what was written and skipped."""
-    replayer = StateReplayer(source)
     masks = source.masks_of()
     out = _WrittenEpisodes()
     with _fast_episode_writing(dataset.features):
@@ -183,7 +184,7 @@ def _write_episodes(dataset, source: RobomimicFile, names: list[str], skip_bad_d
             out.clipped_frames += arrays.clipped_fraction * demo.num_frames
     if not out.episodes:
         raise RobomimicFormatError(source.path, "every demo was skipped: nothing to write")
-    return out, replayer
+    return out
 
 
 def convert_robomimic_file(
@@ -223,9 +224,10 @@ def convert_robomimic_file(
             robot_type="panda" if spec.num_robots == 1 else "panda_bimanual",
             use_videos=False,
         )
+        replayer = StateReplayer(source)
         loop_start = time.perf_counter()
         try:
-            written, replayer = _write_episodes(dataset, source, names, skip_bad_demos, progress)
+            written = _write_episodes(dataset, source, replayer, names, skip_bad_demos, progress)
         finally:
             # Also on errors: LeRobot's open writers, left to garbage collection, would flush their buffers
             # into the staging directory after it has been removed.
