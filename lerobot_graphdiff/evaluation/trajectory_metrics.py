@@ -68,7 +68,7 @@ def window_metrics(pred: np.ndarray, truth: np.ndarray) -> WindowMetrics:
     )
 
 
-def held_out_episodes(root: Path, split: str = "valid") -> list[int]:
+def episodes_in_mask(root: Path, split: str = "valid") -> list[int]:
     """Episode indices whose source demo is in robomimic's ``mask/<split>``."""
     path = Path(root) / CONVERSION_INFO_FILE
     if not path.is_file():
@@ -77,11 +77,6 @@ def held_out_episodes(root: Path, split: str = "valid") -> list[int]:
     if not episodes:
         raise ValueError(f"{root}: no episode comes from a demo in mask/{split}")
     return episodes
-
-
-def episodes_in_mask(root: Path, mask: str) -> list[int]:
-    """Episode indices whose source demo is in robomimic's ``mask/<mask>`` (``train`` / ``valid``)."""
-    return held_out_episodes(root, mask)
 
 
 def check_not_trained_on(checkpoint: Path, root: Path, repo_id: str, episodes: list[int]) -> None:
@@ -144,7 +139,7 @@ def evaluate_trajectory_metrics(
 
     root = Path(root)
     repo_id = repo_id or f"local/{root.name}"
-    episodes = held_out_episodes(root, split)
+    episodes = episodes_in_mask(root, split)
     check_not_trained_on(Path(checkpoint), root, repo_id, episodes)
     policy, pre, post = load_policy(checkpoint, device)
     meta = LeRobotDatasetMetadata(repo_id, root=root)
