@@ -1,0 +1,1 @@
+"""Training helpers around LeRobot's own train loop."""

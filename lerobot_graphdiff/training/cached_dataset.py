@@ -1,0 +1,105 @@
+"""An in-memory copy of a LeRobotDataset's training items, for datasets small enough to hold in RAM.
+
+``LeRobotDataset.__getitem__`` rebuilds every observation/action window from Arrow columns on each access
+(~14 ms per item for a graph dataset on this CPU), which caps ``lerobot-train`` at ~60 samples/s while a
+GraphDDPM step runs at ~250. Low-dimensional datasets (no images, no random image transforms) give the same
+item for the same index every epoch, so computing each item once and indexing stacked tensors afterwards
+changes nothing but the speed.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Any
+
+import torch
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+# Refuse to cache more than this (the items are decoded float tensors); GRAPHDIFF_CACHE_MAX_GB overrides it.
+DEFAULT_MAX_CACHE_GB = 8.0
+
+
+class CachedFrameDataset(Dataset):
+    """The items of ``source`` (``source[i]`` for every ``i``), computed once and held as stacked tensors.
+
+    ``self[i]`` equals ``source[i]`` (same keys, values and dtypes). Every other attribute (``meta``,
+    ``episodes``, ``num_frames``, ``absolute_to_relative_idx``, ...) is read from ``source``, so LeRobot's
+    train loop, sampler and checkpointing treat it as the dataset it wraps.
+    """
+
+    def __init__(self, source: Any, columns: dict[str, torch.Tensor | list], length: int):
+        self._source = source
+        self._columns = columns
+        self._length = length
+
+    def __len__(self) -> int:
+        return self._length
+
+    def __getitem__(self, idx: int) -> dict:
+        return {key: column[idx] for key, column in self._columns.items()}
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):  # not yet set (unpickling) or genuinely private: never delegate
+            raise AttributeError(name)
+        return getattr(self._source, name)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(c.element_size() * c.numel() for c in self._columns.values() if isinstance(c, torch.Tensor))
+
+
+def why_not_cacheable(dataset: Any) -> str | None:
+    """The reason ``dataset``'s items can't be cached (images or random transforms), or None."""
+    meta = getattr(dataset, "meta", None)
+    if meta is None or not hasattr(dataset, "__getitem__"):
+        return "not a map-style LeRobotDataset"
+    if meta.camera_keys:
+        return f"it has camera keys {meta.camera_keys} (decoded frames are too big to hold in memory)"
+    if getattr(dataset, "image_transforms", None) is not None:
+        return "random image transforms must run on every access"
+    return None
+
+
+def cache_in_memory(dataset: Any, max_gb: float | None = None, num_workers: int | None = None) -> Any:
+    """``dataset`` as a :class:`CachedFrameDataset`, or ``dataset`` itself (with a logged reason) when its
+    items can't be cached or would need more than ``max_gb`` GiB. Items are computed by a DataLoader with
+    ``num_workers`` processes (default: up to 2) behind a progress bar."""
+    reason = why_not_cacheable(dataset)
+    if reason is not None:
+        logging.warning(f"Not caching the dataset in memory: {reason}.")
+        return dataset
+    max_gb = float(os.environ.get("GRAPHDIFF_CACHE_MAX_GB", DEFAULT_MAX_CACHE_GB)) if max_gb is None else max_gb
+    length = len(dataset)
+    workers = min(2, os.cpu_count() or 1) if num_workers is None else num_workers
+    loader = DataLoader(dataset, batch_size=256, shuffle=False, num_workers=workers, collate_fn=_stack_items)
+    parts: dict[str, list] = {}
+    done = 0
+    with tqdm(total=length, desc="caching dataset items", unit="item", mininterval=2.0) as bar:
+        for batch in loader:
+            if done == 0:
+                per_item = sum(v[0].element_size() * v[0].numel() for v in batch.values() if torch.is_tensor(v))
+                if per_item * length > max_gb * 2**30:
+                    logging.warning(
+                        f"Not caching the dataset in memory: {length} items x {per_item} bytes exceed "
+                        f"{max_gb} GiB (GRAPHDIFF_CACHE_MAX_GB)."
+                    )
+                    return dataset
+            for key, value in batch.items():
+                parts.setdefault(key, []).append(value)
+            done += len(next(iter(batch.values())))
+            bar.update(done - bar.n)
+    columns = {k: torch.cat(v) if torch.is_tensor(v[0]) else [x for part in v for x in part] for k, v in parts.items()}
+    cached = CachedFrameDataset(dataset, columns, length)
+    logging.info(f"Cached {length} dataset items in memory ({cached.nbytes / 2**20:.1f} MiB).")
+    return cached
+
+
+def _stack_items(items: list[dict]) -> dict[str, torch.Tensor | list]:
+    """Collate that stacks tensors and keeps everything else (task strings) as lists."""
+    out: dict[str, torch.Tensor | list] = {}
+    for key in items[0]:
+        values = [item[key] for item in items]
+        out[key] = torch.stack(values) if torch.is_tensor(values[0]) else values
+    return out

@@ -1,0 +1,53 @@
+"""`graphdiff-train` is lerobot-train with cached items: same checkpoints, same loss for the same seed."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+ARGS = [
+    "--policy.type=graphddpm",
+    "--policy.hidden_dim=32",
+    "--policy.encoder_layers=1",
+    "--policy.denoiser_layers=1",
+    "--policy.num_train_timesteps=10",
+    "--policy.device=cpu",
+    "--policy.push_to_hub=false",
+    "--num_workers=0",
+    "--batch_size=8",
+    "--steps=4",
+    "--save_freq=4",
+    "--log_freq=1",
+    "--seed=7",
+    "--wandb.enable=false",
+]
+
+pytestmark = pytest.mark.slow
+
+
+def _run(script: str, dataset, output_dir: Path) -> list[float]:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    result = subprocess.run(
+        [str(Path(sys.executable).with_name(script)), *ARGS, f"--dataset.repo_id={dataset.repo_id}",
+         f"--dataset.root={dataset.root}", f"--output_dir={output_dir}"],
+        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log[-4000:]
+    checkpoint = output_dir / "checkpoints" / "000004" / "pretrained_model"
+    assert (checkpoint / "model.safetensors").is_file() and (checkpoint / "policy_preprocessor.json").is_file()
+    return log, [float(x) for x in re.findall(r"step:\d+ .*?loss:([0-9.]+)", log)]
+
+
+def test_same_losses_as_lerobot_train(lift_dataset, tmp_path):
+    cached_log, cached = _run("graphdiff-train", lift_dataset, tmp_path / "cached")
+    _, plain = _run("lerobot-train", lift_dataset, tmp_path / "plain")
+    assert "Cached" in cached_log and "dataset items in memory" in cached_log
+    assert len(cached) == len(plain) == 4
+    assert cached == plain  # same seed, same items in the same order: identical training
