@@ -5,7 +5,7 @@ LeRobotDataset (train split), GraphDDPM from ``configs/graphddpm_lift.json`` and
 Diffusion Policy settings used for comparisons (state-only: ``observation.state`` +
 ``observation.environment_state``; horizon 16, 8 action steps, 2 observation steps, U-Net 256-512-1024 with a
 256-d step embedding, MIN_MAX normalization of the environment state too), both for the same number of steps
-with the same batch size, data workers and training seed. Every checkpoint is evaluated by ``lerobot-eval``
+with the same batch size, training seed and cached data loading (``graphdiff-train``). Every checkpoint is evaluated by ``lerobot-eval``
 on the same seeded episodes with the same sampler (DDIM-10), and the success rates are printed next to each
 other (and written to ``compare.json``) at
 
@@ -203,9 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     out = fresh_output_dir(args.output_dir or Path("outputs/compare") / args.task.lower())
     logs = out / "logs"
     train_config = json.loads(args.config.read_text())
-    # Both policies get GraphDDPM's data workers and training seed; --quick uses no worker (its start-up,
-    # ~20 s on 2 cores, would dominate a few-step run).
-    num_workers = 0 if args.quick else train_config["num_workers"]
+    # Both policies train through graphdiff-train (items cached in memory: no loader workers) with GraphDDPM's
+    # training seed.
+    num_workers = 0
     start = time.perf_counter()
 
     data = prepare_data(args.task, num_demos, out, num_stages=5)

@@ -1,7 +1,7 @@
 """``graphdiff-main``: the whole pipeline in one command, from nothing to a measured success rate.
 
-scripted Lift demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``lerobot-train
---policy.type=graphddpm`` -> ``lerobot-eval --env.type=robosuite``, then a summary: success rate, inference
+scripted Lift demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``graphdiff-train`` (LeRobot's
+train loop with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite``, then a summary: success rate, inference
 latency per action chunk, where the dataset, checkpoint and videos are. ``--quick`` shrinks every stage to a
 smoke test (what the test suite runs); its success rate means nothing.
 
@@ -48,15 +48,15 @@ class JobSize:
     policy_overrides: tuple[str, ...] = ()
 
 
-# ~1 s per step on 2 cores (data loading bound): 1500 steps fit the 30-minute budget of a first run.
+# ~0.15 s per step on 2 cores with cached items: 7000 steps (~18 min) fit the 30-minute budget of a first run.
 FULL = JobSize(
-    num_demos=100,
-    train_steps=1500,
+    num_demos=200,
+    train_steps=7000,
     batch_size=64,
     eval_episodes=50,
     eval_batch_size=10,
     episode_length=None,
-    policy_overrides=("--policy.scheduler_warmup_steps=100",),
+    policy_overrides=(),
 )
 QUICK = JobSize(
     num_demos=4,
@@ -169,14 +169,17 @@ def train_policy(
     log_freq: int | None = None,
     on_line: Callable[[str], None] | None = None,
 ) -> Path:
-    """``lerobot-train`` on the train split of ``data``; returns the last checkpoint's ``pretrained_model``.
+    """``graphdiff-train`` (= ``lerobot-train`` with cached items) on the train split of ``data``; returns the last
+    checkpoint's ``pretrained_model``.
 
     ``policy_args`` choose the policy (``--config_path=...`` or ``--policy.type=...`` and its flags).
-    ``save_freq`` defaults to ``steps`` (one checkpoint), ``log_freq`` to ``steps // 20``.
+    ``save_freq`` defaults to ``steps`` (one checkpoint), ``log_freq`` to ``steps // 20``. Items come from
+    memory, so no loader workers are needed (``--num_workers=0``, unless ``policy_args`` say otherwise).
     """
     run_stage(
         [
-            cli("lerobot-train"),
+            cli("graphdiff-train"),
+            "--num_workers=0",
             *policy_args,
             f"--dataset.repo_id={data.repo_id}",
             f"--dataset.root={data.dataset_root}",

@@ -32,7 +32,7 @@ ENV_STATE_DIM_PER_OBJECT = 9
 NODE_FEATURE_NAMES = ("joint_position", "rot6d_0", "rot6d_1", "rot6d_2", "rot6d_3", "rot6d_4", "rot6d_5")
 NODE_FEATURE_DIM = len(NODE_FEATURE_NAMES)
 
-TOPOLOGY_VERSION = 1
+TOPOLOGY_VERSION = 2  # 2: objects also linked to every arm joint (OBJECT_ARM)
 
 
 class NodeType(enum.IntEnum):
@@ -45,6 +45,10 @@ class EdgeType(enum.IntEnum):
     ROBOT_LINK = 0  # kinematic chain inside one robot (joint k -> joint k+1, joint7 -> each finger)
     BASE_LINK = 1  # virtual link joining the bases of two robots (TwoArmTransport)
     INTERACTION = 2  # robot gripper finger <-> object
+    # Object <-> every arm joint of every robot. Messages only see distances: with the fingers alone an object
+    # is known through two distances, which leaves its direction from the gripper undetermined (a policy then
+    # reaches to where the cube usually is). Distances to all nine robot nodes pin its position down.
+    OBJECT_ARM = 3
 
 
 @dataclass(frozen=True)
@@ -117,6 +121,9 @@ class TaskGraphSpec:
                 finger = r * NODES_PER_ROBOT + ARM_JOINTS_PER_ROBOT + f
                 for o in range(len(self.objects)):
                     pairs.append((finger, first_object + o, EdgeType.INTERACTION))
+            for k in range(ARM_JOINTS_PER_ROBOT):
+                for o in range(len(self.objects)):
+                    pairs.append((r * NODES_PER_ROBOT + k, first_object + o, EdgeType.OBJECT_ARM))
         src = [a for a, b, _ in pairs] + [b for a, b, _ in pairs]
         dst = [b for a, b, _ in pairs] + [a for a, b, _ in pairs]
         types = [t for *_, t in pairs] * 2

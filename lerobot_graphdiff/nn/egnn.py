@@ -14,16 +14,38 @@ from torch import Tensor, nn
 from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
 
 
+def gaussian_rbf(distance: Tensor, num_basis: int, max_distance: float) -> Tensor:
+    """(..., C) distances -> (..., C * num_basis) Gaussian radial basis values, centres evenly on [0, max_distance]
+    and width = their spacing (SchNet's expansion)."""
+    centres = torch.linspace(0.0, max_distance, num_basis, device=distance.device, dtype=distance.dtype)
+    width = max_distance / max(num_basis - 1, 1)
+    rbf = torch.exp(-(((distance.unsqueeze(-1) - centres) / width) ** 2))
+    return rbf.flatten(-2)
+
+
 class EGCL(nn.Module):
     """One E(n)-equivariant graph convolution layer.
 
     For a message j -> i with edge attribute a_ij:
-        m_ij = phi_e(h_i, h_j, ||x_i - x_j||^2 (per channel), a_ij)
+        m_ij = phi_e(h_i, h_j, ||x_i - x_j||^2 and RBF(||x_i - x_j||) (per channel), a_ij)
         h_i  <- h_i + phi_h(h_i, mean_j m_ij)                                   (residual)
         x_i  <- x_i + mean_j (x_i - x_j) / (||x_i - x_j|| + 1) * phi_x(m_ij)    (if ``update_coords``)
 
     ``phi_x`` ends in a bias-free linear layer initialised with gain 0.001 (as in the reference EGNN), and the
     relative vectors are divided by (distance + 1), so coinciding nodes give finite values and gradients.
+
+    ``distance_rbf`` > 0 adds a Gaussian radial-basis expansion of each distance (``rbf_max_distance`` in
+    coordinate units) to the squared distance the reference EGNN uses: a few centimetres of difference in a
+    0.1-1 m distance is a tiny change of one input, which the message MLP learns to resolve far more slowly
+    than a shift across basis functions (measured: a Lift policy with squared distances only did not react
+    to the cube's position).
+
+    ``edge_directions`` adds the relative vectors x_i - x_j themselves (in the coordinates' frame) to the message
+    inputs. The coordinate update stays E(n)-equivariant, but the messages, hence h, are then invariant to
+    translations only, not to rotations and reflections. Distances alone cannot tell mirror images apart: a
+    robot arm in its (nearly planar) home pose has the same distances to a cube 4 cm to its left as to one
+    4 cm to its right, so a distance-only Lift policy did not react to the cube's side at all (measured).
+    Gravity and the robot base fix a frame in every task, so direction-aware messages lose no real symmetry.
     """
 
     def __init__(
@@ -33,17 +55,23 @@ class EGCL(nn.Module):
         num_coord_channels: int = 1,
         update_coords: bool = False,
         eps: float = 1e-8,
+        distance_rbf: int = 0,
+        rbf_max_distance: float = 3.0,
+        edge_directions: bool = False,
     ):
         super().__init__()
         self.num_coord_channels = num_coord_channels
         self.update_coords = update_coords
         self.eps = eps
+        self.distance_rbf = distance_rbf
+        self.rbf_max_distance = rbf_max_distance
         # The first message layer acts on [h_i, h_j, d_ij^2, a_ij]; it is split so that the node terms are
         # computed once per node instead of once per edge (same function, fewer multiplications).
         self.message_target = nn.Linear(hidden_dim, hidden_dim)
         self.message_source = nn.Linear(hidden_dim, hidden_dim, bias=False)
-        self.message_distance = nn.Linear(num_coord_channels, hidden_dim, bias=False)
+        self.message_distance = nn.Linear(num_coord_channels * (1 + distance_rbf), hidden_dim, bias=False)
         self.message_edge = nn.Linear(edge_attr_dim, hidden_dim, bias=False)
+        self.message_direction = nn.Linear(3 * num_coord_channels, hidden_dim, bias=False) if edge_directions else None
         self.message_mlp = nn.Sequential(nn.SiLU(), nn.Linear(hidden_dim, hidden_dim), nn.SiLU())
         self.node_mlp = nn.Sequential(
             nn.Linear(2 * hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, hidden_dim)
@@ -65,17 +93,23 @@ class EGCL(nn.Module):
         source, target = graph.source, graph.target
         relative = x[:, target] - x[:, source]  # (B, E, C, 3): x_i - x_j
         squared_distance = relative.pow(2).sum(-1)  # (B, E, C)
+        distance = torch.sqrt(squared_distance + self.eps)
+        geometry = squared_distance
+        if self.distance_rbf:
+            rbf = gaussian_rbf(distance, self.distance_rbf, self.rbf_max_distance)
+            geometry = torch.cat([squared_distance, rbf], dim=-1)
         pre = (
             self.message_target(h)[:, target]
             + self.message_source(h)[:, source]
-            + self.message_distance(squared_distance)
+            + self.message_distance(geometry)
             + self.message_edge(edge_attr)
         )
+        if self.message_direction is not None:
+            pre = pre + self.message_direction(relative.flatten(-2))
         messages = self.message_mlp(pre)  # (B, E, D)
         aggregated = graph.aggregate(messages)
         h = graph.mask_nodes(h + self.node_mlp(torch.cat([h, aggregated], dim=-1)))
         if self.update_coords:
-            distance = torch.sqrt(squared_distance + self.eps)
             direction = relative / (distance + 1.0).unsqueeze(-1)
             shift = direction * self.coord_mlp(messages).unsqueeze(-1)  # (B, E, C, 3)
             x = x + graph.mask_nodes(graph.aggregate(shift))

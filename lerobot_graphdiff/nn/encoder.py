@@ -51,6 +51,7 @@ class GraphEncoder(nn.Module):
         film_condition_dim: width of an extra conditioning vector concatenated to the graph embedding
             before the FiLM generator (e.g. a diffusion-step embedding); 0 for none.
         update_coords: whether the EGCL rounds update the coordinates.
+        distance_rbf / rbf_max_distance / edge_directions: what every EGCL's messages see (see :class:`EGCL`).
     """
 
     def __init__(
@@ -66,6 +67,9 @@ class GraphEncoder(nn.Module):
         film_layers: int = 0,
         film_condition_dim: int = 0,
         update_coords: bool = True,
+        distance_rbf: int = 0,
+        rbf_max_distance: float = 3.0,
+        edge_directions: bool = False,
     ):
         super().__init__()
         self.hidden_dim = hidden_dim
@@ -76,7 +80,16 @@ class GraphEncoder(nn.Module):
             nn.Linear(feature_dim + node_id_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, hidden_dim)
         )
         self.layers = nn.ModuleList(
-            EGCL(hidden_dim, edge_dim, num_coord_channels, update_coords=update_coords) for _ in range(num_layers)
+            EGCL(
+                hidden_dim,
+                edge_dim,
+                num_coord_channels,
+                update_coords=update_coords,
+                distance_rbf=distance_rbf,
+                rbf_max_distance=rbf_max_distance,
+                edge_directions=edge_directions,
+            )
+            for _ in range(num_layers)
         )
         if film_layers:
             self.film_generator = nn.Sequential(

@@ -28,6 +28,18 @@ def test_edges_are_bidirectional_and_typed(task):
     assert kinds == {(NodeType.FINGER, NodeType.OBJECT), (NodeType.OBJECT, NodeType.FINGER)}
 
 
+@pytest.mark.parametrize("task", TASKS)
+def test_every_object_sees_every_robot_node(task):
+    # distances to the fingers alone leave an object's direction from the gripper undetermined
+    spec = get_task_spec(task)
+    src, dst = spec.edge_index
+    neighbours = {o: set(src[dst == o].tolist()) for o in np.flatnonzero(spec.node_types == NodeType.OBJECT)}
+    robot_nodes = set(np.flatnonzero(spec.robot_node_mask).tolist())
+    assert neighbours and all(n == robot_nodes for n in neighbours.values())
+    arm = spec.edge_types == EdgeType.OBJECT_ARM
+    assert {spec.node_types[a] for a in src[arm]} == {NodeType.ARM_JOINT, NodeType.OBJECT}
+
+
 def test_kinematic_chain_lift():
     spec = get_task_spec("Lift")
     links = {(a, b) for a, b, t in zip(*spec.edge_index.tolist(), spec.edge_types.tolist()) if t == EdgeType.ROBOT_LINK}

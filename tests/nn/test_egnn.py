@@ -26,7 +26,7 @@ def _inputs(task: str, batch: int = 3, channels: int = 2, dim: int = 32, seed: i
     h = torch.randn(batch, spec.num_nodes, dim, generator=g, dtype=torch.float64)
     x = torch.randn(batch, spec.num_nodes, channels, 3, generator=g, dtype=torch.float64)
     edge_attr = torch.randn(graph.edge_index.shape[1], 8, generator=g, dtype=torch.float64)
-    layer = EGCL(dim, 8, num_coord_channels=channels, update_coords=True).double()
+    layer = EGCL(dim, 8, num_coord_channels=channels, update_coords=True, distance_rbf=8).double()
     # The gain-0.001 init makes coordinate updates tiny; scale them up so the test can see a wrong transform.
     with torch.no_grad():
         layer.coord_mlp[-1].weight.mul_(1000.0)
@@ -96,3 +96,16 @@ def test_messages_flow_in_both_edge_directions():
         h2[:, neighbour] += 1.0
         h_out, _ = layer(h2, x, edge_attr, graph)
         assert (h_out[:, 3] - h_ref[:, 3]).abs().max() > 1e-6
+
+
+def test_gaussian_rbf_peaks_at_its_centres():
+    from lerobot_graphdiff.nn.egnn import gaussian_rbf
+
+    d = torch.tensor([[0.0, 1.5], [3.0, 0.75]])  # (2, C=2)
+    rbf = gaussian_rbf(d, num_basis=5, max_distance=3.0).view(2, 2, 5)  # centres 0, .75, 1.5, 2.25, 3
+    assert rbf.shape == (2, 2, 5)
+    assert rbf.argmax(-1).tolist() == [[0, 2], [4, 1]]
+    assert torch.allclose(rbf.max(-1).values, torch.ones(2, 2))
+    # a 4 cm shift of a 0.5 m distance (positions scaled by ~0.47 m) moves the basis values by a visible amount
+    near, far = gaussian_rbf(torch.tensor([0.5 / 0.47, 0.54 / 0.47]), 16, 3.0).view(2, 16)
+    assert (near - far).abs().max() > 0.2

@@ -38,6 +38,12 @@ class GraphDDPMConfig(PreTrainedConfig):
         node_id_embed_dim, max_node_ids: node-id embedding size and table size.
         edge_type_embed_dim: edge-type embedding size.
         encoder_update_coords: whether the encoder's EGCL rounds update the node coordinates.
+        distance_rbf: Gaussian radial-basis functions per edge distance in every EGCL, beside the squared
+            distance (0: squared distance only, as the reference EGNN). rbf_max_distance: where the last centre
+            sits, in processed position units (metres / the dataset's position scale, ~0.47 m for Lift).
+        edge_directions: messages also see the relative vectors between nodes (base-relative world axes), which
+            makes the policy translation- but not rotation-invariant; False gives the thesis' pure EGNN
+            (distances only), which cannot tell mirror-image scenes apart (see :class:`~lerobot_graphdiff.nn.EGCL`).
         noise_scheduler_type: "DDPM" or "DDIM" (diffusers). num_train_timesteps: K.
         num_inference_steps: reverse steps at inference (None: K).
         beta_schedule / beta_start / beta_end, prediction_type, clip_sample / clip_sample_range: as diffusers.
@@ -70,6 +76,9 @@ class GraphDDPMConfig(PreTrainedConfig):
     max_node_ids: int = 30
     edge_type_embed_dim: int = 16
     encoder_update_coords: bool = True
+    distance_rbf: int = 0
+    rbf_max_distance: float = 3.0
+    edge_directions: bool = True
 
     # Diffusion.
     noise_scheduler_type: str = "DDPM"
@@ -112,6 +121,11 @@ class GraphDDPMConfig(PreTrainedConfig):
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"GraphDDPMConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.distance_rbf < 0 or self.rbf_max_distance <= 0:
+            raise ValueError(
+                f"GraphDDPMConfig.distance_rbf must be >= 0 and rbf_max_distance > 0, got {self.distance_rbf} "
+                f"and {self.rbf_max_distance}"
+            )
         if self.encoder_layers < 0:
             raise ValueError(f"GraphDDPMConfig.encoder_layers must be >= 0, got {self.encoder_layers}")
         if self.hidden_dim % 2:

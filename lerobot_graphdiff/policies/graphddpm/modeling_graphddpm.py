@@ -50,6 +50,9 @@ class GraphNoisePredictor(nn.Module):
         num_edge_types: int,
         edge_dim: int,
         num_coord_channels: int,
+        distance_rbf: int = 0,
+        rbf_max_distance: float = 3.0,
+        edge_directions: bool = False,
     ):
         super().__init__()
         # Node input: the noisy trajectory and the encoder's embedding of that node.
@@ -58,7 +61,16 @@ class GraphNoisePredictor(nn.Module):
         )
         self.edge_type_embedding = nn.Embedding(num_edge_types, edge_dim)
         self.layers = nn.ModuleList(
-            EGCL(hidden_dim, edge_dim, num_coord_channels, update_coords=False) for _ in range(num_layers)
+            EGCL(
+                hidden_dim,
+                edge_dim,
+                num_coord_channels,
+                update_coords=False,
+                distance_rbf=distance_rbf,
+                rbf_max_distance=rbf_max_distance,
+                edge_directions=edge_directions,
+            )
+            for _ in range(num_layers)
         )
         self.global_context = nn.ModuleList(GlobalContext(hidden_dim) for _ in range(num_layers))
         self.head = nn.Sequential(nn.Linear(hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, horizon))
@@ -107,6 +119,9 @@ class GraphDDPMNetwork(nn.Module):
             film_layers=config.denoiser_layers,
             film_condition_dim=hidden,
             update_coords=config.encoder_update_coords,
+            distance_rbf=config.distance_rbf,
+            rbf_max_distance=config.rbf_max_distance,
+            edge_directions=config.edge_directions,
         )
         self.step_encoder = DiffusionStepEncoder(hidden)
         self.noise_predictor = GraphNoisePredictor(
@@ -116,6 +131,9 @@ class GraphDDPMNetwork(nn.Module):
             num_edge_types,
             config.edge_type_embed_dim,
             config.n_obs_steps,
+            distance_rbf=config.distance_rbf,
+            rbf_max_distance=config.rbf_max_distance,
+            edge_directions=config.edge_directions,
         )
 
     def graph(self) -> GraphStructure:
