@@ -76,7 +76,12 @@ def cache_in_memory(dataset: Any, max_gb: float | None = None, num_workers: int 
     loader = DataLoader(dataset, batch_size=256, shuffle=False, num_workers=workers, collate_fn=_stack_items)
     parts: dict[str, list] = {}
     done = 0
-    with tqdm(total=length, desc="caching dataset items", unit="item", mininterval=2.0) as bar:
+    # The loader draws its workers' seeds from torch's global generator: fork it, so that training after
+    # caching sees the random stream lerobot-train would (same seed, same run).
+    with (
+        torch.random.fork_rng(devices=[]),
+        tqdm(total=length, desc="caching dataset items", unit="item", mininterval=2.0) as bar,
+    ):
         for batch in loader:
             if done == 0:
                 per_item = sum(v[0].element_size() * v[0].numel() for v in batch.values() if torch.is_tensor(v))

@@ -109,3 +109,20 @@ def test_gaussian_rbf_peaks_at_its_centres():
     # a 4 cm shift of a 0.5 m distance (positions scaled by ~0.47 m) moves the basis values by a visible amount
     near, far = gaussian_rbf(torch.tensor([0.5 / 0.47, 0.54 / 0.47]), 16, 3.0).view(2, 16)
     assert (near - far).abs().max() > 0.2
+
+
+def test_edge_directions_keep_translation_invariance_and_tell_mirror_images_apart():
+    """Distances alone give a scene and its mirror image the same features; direction-aware messages do not,
+    and stay invariant (h) / equivariant (x) to translations."""
+    _, h, x, edge_attr, graph = _inputs("Lift")
+    torch.manual_seed(0)
+    plain = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2]).double()
+    directed = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2], update_coords=True, edge_directions=True).double()
+    mirror = torch.diag(torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64))
+    torch.testing.assert_close(plain(h, x @ mirror, edge_attr, graph)[0], plain(h, x, edge_attr, graph)[0])
+    h_out, x_out = directed(h, x, edge_attr, graph)
+    assert (directed(h, x @ mirror, edge_attr, graph)[0] - h_out).abs().max() > 1e-3
+    shift = torch.tensor([0.3, -2.0, 1.0], dtype=torch.float64)
+    h_t, x_t = directed(h, x + shift, edge_attr, graph)
+    torch.testing.assert_close(h_t, h_out, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(x_t, x_out + shift, rtol=1e-9, atol=1e-9)

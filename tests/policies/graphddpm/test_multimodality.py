@@ -24,7 +24,8 @@ def one_thread():
     torch.set_num_threads(previous)
 
 
-def test_two_action_modes_are_both_sampled(one_thread):
+@pytest.mark.parametrize("edge_directions", [False, True])
+def test_two_action_modes_are_both_sampled(one_thread, edge_directions):
     torch.manual_seed(0)
     spec = get_task_spec("Lift")
     n, horizon = spec.num_nodes, 8
@@ -41,6 +42,7 @@ def test_two_action_modes_are_both_sampled(one_thread):
         push_to_hub=False,
         graph_topology=spec.to_dict(),
         optimizer_lr=1e-3,
+        edge_directions=edge_directions,
     )
     config.input_features = {
         OBS_NODE_FEATURES: PolicyFeature(FeatureType.STATE, (n, 7)),
@@ -56,7 +58,7 @@ def test_two_action_modes_are_both_sampled(one_thread):
         OBS_NODE_POSITIONS: torch.randn(1, 1, n, 3).expand(batch_size, -1, -1, -1),
     }
     policy.train()
-    for _ in range(800):
+    for _ in range(1500):  # direction-aware messages need ~1000 steps more than distances on this toy
         sign = torch.randint(0, 2, (batch_size, 1, 1)) * 2.0 - 1.0
         actions = (sign * MODE).expand(batch_size, horizon, spec.action_dim)
         batch = {**observation, ACTION: actions, "action_is_pad": torch.zeros(batch_size, horizon, dtype=torch.bool)}
