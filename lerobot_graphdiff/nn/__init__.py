@@ -4,7 +4,7 @@ Every module works on batched dense node tensors ``(B, N, ·)`` over one fixed t
 (``edge_index`` (2, E), ``edge_type`` (E,)); see :class:`GraphStructure`.
 """
 
-from lerobot_graphdiff.nn.egnn import EGCL, GlobalContext
+from lerobot_graphdiff.nn.egnn import EGCL, GlobalContext, egcl_stack, gaussian_rbf
 from lerobot_graphdiff.nn.embeddings import DiffusionStepEncoder, sinusoidal_embedding
 from lerobot_graphdiff.nn.encoder import FiLM, GraphEncoder, GraphEncoding, apply_film
 from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
@@ -18,6 +18,8 @@ __all__ = [
     "GraphEncoding",
     "GraphStructure",
     "apply_film",
+    "egcl_stack",
+    "gaussian_rbf",
     "masked_mean_pool",
     "sinusoidal_embedding",
 ]

@@ -116,6 +116,31 @@ class EGCL(nn.Module):
         return h, x
 
 
+def egcl_stack(
+    num_layers: int,
+    hidden_dim: int,
+    edge_attr_dim: int,
+    num_coord_channels: int,
+    update_coords: bool,
+    distance_rbf: int = 0,
+    rbf_max_distance: float = 3.0,
+    edge_directions: bool = False,
+) -> nn.ModuleList:
+    """``num_layers`` identically configured :class:`EGCL` rounds."""
+    return nn.ModuleList(
+        EGCL(
+            hidden_dim,
+            edge_attr_dim,
+            num_coord_channels,
+            update_coords=update_coords,
+            distance_rbf=distance_rbf,
+            rbf_max_distance=rbf_max_distance,
+            edge_directions=edge_directions,
+        )
+        for _ in range(num_layers)
+    )
+
+
 class GlobalContext(nn.Module):
     """Virtual-node exchange: h_i <- h_i + phi(mean_k h_k). Invariant, and lets far-apart nodes agree within one
     layer (e.g. on which mode of a multimodal action distribution the whole robot follows)."""

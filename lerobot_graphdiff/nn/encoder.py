@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from lerobot_graphdiff.nn.egnn import EGCL
+from lerobot_graphdiff.nn.egnn import egcl_stack
 from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
 
 
@@ -79,17 +79,15 @@ class GraphEncoder(nn.Module):
         self.input_mlp = nn.Sequential(
             nn.Linear(feature_dim + node_id_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, hidden_dim)
         )
-        self.layers = nn.ModuleList(
-            EGCL(
-                hidden_dim,
-                edge_dim,
-                num_coord_channels,
-                update_coords=update_coords,
-                distance_rbf=distance_rbf,
-                rbf_max_distance=rbf_max_distance,
-                edge_directions=edge_directions,
-            )
-            for _ in range(num_layers)
+        self.layers = egcl_stack(
+            num_layers,
+            hidden_dim,
+            edge_dim,
+            num_coord_channels,
+            update_coords,
+            distance_rbf=distance_rbf,
+            rbf_max_distance=rbf_max_distance,
+            edge_directions=edge_directions,
         )
         if film_layers:
             self.film_generator = nn.Sequential(

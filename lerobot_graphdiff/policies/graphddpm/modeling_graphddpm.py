@@ -20,7 +20,6 @@ from torch import Tensor, nn
 
 from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS, read_topology
 from lerobot_graphdiff.nn import (
-    EGCL,
     DiffusionStepEncoder,
     FiLM,
     GlobalContext,
@@ -28,6 +27,7 @@ from lerobot_graphdiff.nn import (
     GraphEncoding,
     GraphStructure,
     apply_film,
+    egcl_stack,
 )
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 
@@ -60,17 +60,15 @@ class GraphNoisePredictor(nn.Module):
             nn.Linear(horizon + hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, hidden_dim)
         )
         self.edge_type_embedding = nn.Embedding(num_edge_types, edge_dim)
-        self.layers = nn.ModuleList(
-            EGCL(
-                hidden_dim,
-                edge_dim,
-                num_coord_channels,
-                update_coords=False,
-                distance_rbf=distance_rbf,
-                rbf_max_distance=rbf_max_distance,
-                edge_directions=edge_directions,
-            )
-            for _ in range(num_layers)
+        self.layers = egcl_stack(
+            num_layers,
+            hidden_dim,
+            edge_dim,
+            num_coord_channels,
+            False,
+            distance_rbf=distance_rbf,
+            rbf_max_distance=rbf_max_distance,
+            edge_directions=edge_directions,
         )
         self.global_context = nn.ModuleList(GlobalContext(hidden_dim) for _ in range(num_layers))
         self.head = nn.Sequential(nn.Linear(hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, horizon))
