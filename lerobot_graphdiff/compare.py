@@ -193,6 +193,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=int, default=None)
     parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
     parser.add_argument(
+        "--warmup-steps",
+        type=int,
+        default=None,
+        help="LR warm-up of both policies (default: each policy's own, 500; set it for runs of a few hundred steps)",
+    )
+    parser.add_argument(
         "--diffusion-checkpoints", type=int, default=120, help="diffusion checkpoints over its run (time resolution)"
     )
     args = parser.parse_args(argv)
@@ -206,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     # Both policies train through graphdiff-train (items cached in memory: no loader workers) with GraphDDPM's
     # training seed.
     num_workers = 0
+    warmup = [] if args.warmup_steps is None else [f"--policy.scheduler_warmup_steps={args.warmup_steps}"]
     start = time.perf_counter()
 
     data = prepare_data(args.task, num_demos, out, num_stages=5)
@@ -218,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         logs / "train_graphddpm.log",
         steps=steps,
         batch_size=size.batch_size,
-        policy_args=[f"--config_path={args.config}", *size.policy_overrides, f"--num_workers={num_workers}"],
+        policy_args=[f"--config_path={args.config}", *size.policy_overrides, f"--num_workers={num_workers}", *warmup],
         log_freq=graph_log_freq,
     )
     graph_seconds = training_clock((logs / "train_graphddpm.log").read_text(), graph_log_freq)[steps]
@@ -236,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
         diffusion_log,
         steps=steps,
         batch_size=size.batch_size,
-        policy_args=diffusion_policy_args(data, args.quick, num_workers, train_config["seed"]),
+        policy_args=[*diffusion_policy_args(data, args.quick, num_workers, train_config["seed"]), *warmup],
         save_freq=save_freq,
         log_freq=diffusion_log_freq,
         on_line=CheckpointPruner(diffusion_dir, diffusion_log, diffusion_log_freq, graph_seconds),

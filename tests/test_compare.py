@@ -37,7 +37,14 @@ def test_equal_time_step_is_the_last_checkpoint_within_the_budget():
 def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_path):
     out = tmp_path / "compare"
     proc = subprocess.run(
-        [str(Path(sys.executable).parent / "graphdiff-compare"), "--quick", "--output-dir", str(out)],
+        [
+            str(Path(sys.executable).parent / "graphdiff-compare"),
+            "--quick",
+            "--warmup-steps",
+            "2",
+            "--output-dir",
+            str(out),
+        ],
         capture_output=True,
         text=True,
         timeout=600,
@@ -76,3 +83,7 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
     assert set(config["input_features"]) == {"observation.state", "observation.environment_state"}
     assert config["normalization_mapping"]["ENV"] == "MIN_MAX"
     assert (config["horizon"], config["n_action_steps"], config["n_obs_steps"]) == (16, 8, 2)
+    # --warmup-steps reached both policies' LR schedules
+    for row in (graph, same_steps):
+        train_config = json.loads(Path(row["checkpoint"], "train_config.json").read_text())
+        assert train_config["policy"]["scheduler_warmup_steps"] == 2, row["policy"]
