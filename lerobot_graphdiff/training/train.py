@@ -1,10 +1,10 @@
 """``graphdiff-train``: ``lerobot-train`` with the training items held in memory.
 
-Same arguments, config files, checkpoints, logging, in-training eval, hub push and accelerate support as
-``lerobot-train`` — it *is* LeRobot's train loop; only the dataset factory is wrapped so that datasets
-without images are served from :class:`~lerobot_graphdiff.training.cached_dataset.CachedFrameDataset`
-(4-5x faster GraphDDPM training on a CPU, where LeRobotDataset's window construction is the bottleneck).
-Datasets with cameras are passed through unchanged.
+Same arguments, config files, checkpoints and logging as ``lerobot-train``: it *is* LeRobot's train loop, with
+only the dataset factory wrapped so that datasets without cameras are served from
+:class:`~lerobot_graphdiff.training.cached_dataset.CachedFrameDataset` (GraphDDPM on Lift: 410-470 instead of
+57-79 samples/s on 2 CPU cores, where LeRobotDataset's window construction is the bottleneck). Datasets with
+cameras are passed through unchanged.
 """
 
 from __future__ import annotations
