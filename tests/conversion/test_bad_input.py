@@ -116,9 +116,9 @@ def test_cli_reports_errors_without_traceback(tmp_path, lift_demo_file):
 def test_ctrl_c_leaves_no_partial_dataset(tmp_path, lift_demo_file):
     big = tmp_path / "big.hdf5"
     shutil.copy(lift_demo_file, big)
-    with h5py.File(big, "r+") as f:  # 60 demos: long enough to be interrupted mid-way
+    with h5py.File(big, "r+") as f:  # 240 demos: ~8 s of converting on an idle machine, long enough to interrupt
         names = list(f["data"])
-        for i in range(60 - len(names)):
+        for i in range(240 - len(names)):
             f.copy(f[f"data/{names[i % len(names)]}"], f["data"], name=f"demo_{len(names) + i}")
     out = tmp_path / "out"
     proc = subprocess.Popen(
@@ -128,8 +128,10 @@ def test_ctrl_c_leaves_no_partial_dataset(tmp_path, lift_demo_file):
         text=True,
     )
     deadline = time.time() + 120
-    while time.time() < deadline and not list(tmp_path.glob(".out.partial-*/dataset/data")):
+    while time.time() < deadline and not list(tmp_path.glob(".out.partial-*")):
         time.sleep(0.05)
+    time.sleep(1.0)  # into the conversion loop
+    assert proc.poll() is None, "the conversion finished before it could be interrupted: give it more demos"
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr[-2000:]
