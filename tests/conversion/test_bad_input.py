@@ -126,6 +126,8 @@ def test_ctrl_c_leaves_no_partial_dataset(tmp_path, lift_demo_file):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # A terminal's Ctrl-C: under a background job SIGINT is inherited as ignored, and Python then keeps ignoring it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 120
     while time.time() < deadline and not list(tmp_path.glob(".out.partial-*")):
