@@ -93,7 +93,8 @@ class EGCL(nn.Module):
         source, target = graph.source, graph.target
         relative = x[:, target] - x[:, source]  # (B, E, C, 3): x_i - x_j
         squared_distance = relative.pow(2).sum(-1)  # (B, E, C)
-        distance = torch.sqrt(squared_distance + self.eps)
+        # Only the RBF and the coordinate update need the distance itself (the denoiser's layers use neither).
+        distance = torch.sqrt(squared_distance + self.eps) if self.distance_rbf or self.update_coords else None
         geometry = squared_distance
         if self.distance_rbf:
             rbf = gaussian_rbf(distance, self.distance_rbf, self.rbf_max_distance)
