@@ -14,6 +14,16 @@ os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 
 LIFT_DEMOS = 6  # 5 train + 1 valid with the 90/10 split
 
+# The smallest GraphDDPM the CLI tests train (lerobot-train / graphdiff-train flags).
+TINY_GRAPHDDPM_FLAGS = (
+    "--policy.hidden_dim=32",
+    "--policy.encoder_layers=1",
+    "--policy.denoiser_layers=1",
+    "--policy.num_train_timesteps=10",
+    "--policy.device=cpu",
+    "--policy.push_to_hub=false",
+)
+
 
 @dataclass(frozen=True)
 class ConvertedDataset:
@@ -40,3 +50,8 @@ def lift_dataset(tmp_path_factory, lift_demo_file) -> ConvertedDataset:
     root = tmp_path_factory.mktemp("datasets") / "lift"
     report = convert_robomimic_file(lift_demo_file, root, repo_id="local/lift_test", progress=False)
     return ConvertedDataset(root=Path(report.output), repo_id=report.repo_id, source=lift_demo_file)
+
+
+@pytest.fixture(scope="session")
+def tiny_graphddpm_flags() -> list[str]:
+    return list(TINY_GRAPHDDPM_FLAGS)

@@ -28,7 +28,7 @@ def test_window_metrics_definitions():
 
 
 @pytest.fixture(scope="module")
-def tiny_checkpoint(lift_dataset, tmp_path_factory):
+def tiny_checkpoint(lift_dataset, tmp_path_factory, tiny_graphddpm_flags):
     out = tmp_path_factory.mktemp("metrics_train")
     train = episodes_in_mask(lift_dataset.root, "train")
     cmd = [
@@ -37,12 +37,7 @@ def tiny_checkpoint(lift_dataset, tmp_path_factory):
         f"--dataset.repo_id={lift_dataset.repo_id}",
         f"--dataset.root={lift_dataset.root}",
         f"--dataset.episodes={json.dumps(train)}",
-        "--policy.hidden_dim=32",
-        "--policy.encoder_layers=1",
-        "--policy.denoiser_layers=1",
-        "--policy.num_train_timesteps=10",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
+        *tiny_graphddpm_flags,
         "--steps=2",
         "--batch_size=4",
         "--num_workers=0",

@@ -13,12 +13,6 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[2]
 ARGS = [
     "--policy.type=graphddpm",
-    "--policy.hidden_dim=32",
-    "--policy.encoder_layers=1",
-    "--policy.denoiser_layers=1",
-    "--policy.num_train_timesteps=10",
-    "--policy.device=cpu",
-    "--policy.push_to_hub=false",
     "--num_workers=0",
     "--batch_size=8",
     "--steps=4",
@@ -31,10 +25,10 @@ ARGS = [
 pytestmark = pytest.mark.slow
 
 
-def _run(script: str, dataset, output_dir: Path) -> list[float]:
+def _run(script: str, dataset, output_dir: Path, flags: list[str]) -> tuple[str, list[float]]:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
     result = subprocess.run(
-        [str(Path(sys.executable).with_name(script)), *ARGS, f"--dataset.repo_id={dataset.repo_id}",
+        [str(Path(sys.executable).with_name(script)), *ARGS, *flags, f"--dataset.repo_id={dataset.repo_id}",
          f"--dataset.root={dataset.root}", f"--output_dir={output_dir}"],
         cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
@@ -45,9 +39,9 @@ def _run(script: str, dataset, output_dir: Path) -> list[float]:
     return log, [float(x) for x in re.findall(r"step:\d+ .*?loss:([0-9.]+)", log)]
 
 
-def test_same_losses_as_lerobot_train(lift_dataset, tmp_path):
-    cached_log, cached = _run("graphdiff-train", lift_dataset, tmp_path / "cached")
-    _, plain = _run("lerobot-train", lift_dataset, tmp_path / "plain")
+def test_same_losses_as_lerobot_train(lift_dataset, tmp_path, tiny_graphddpm_flags):
+    cached_log, cached = _run("graphdiff-train", lift_dataset, tmp_path / "cached", tiny_graphddpm_flags)
+    _, plain = _run("lerobot-train", lift_dataset, tmp_path / "plain", tiny_graphddpm_flags)
     assert "Cached" in cached_log and "dataset items in memory" in cached_log
     assert len(cached) == len(plain) == 4
     assert cached == plain  # same seed, same items in the same order: identical training

@@ -19,12 +19,6 @@ from lerobot_graphdiff.policies.graphddpm.modeling_graphddpm import GraphDDPMPol
 REPO_ROOT = Path(__file__).resolve().parents[3]
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 TINY_ARGS = [
-    "--policy.hidden_dim=32",
-    "--policy.encoder_layers=1",
-    "--policy.denoiser_layers=1",
-    "--policy.num_train_timesteps=10",
-    "--policy.device=cpu",
-    "--policy.push_to_hub=false",
     "--num_workers=0",
     "--batch_size=8",
     "--steps=6",
@@ -73,9 +67,14 @@ def _run_checkpoint(checkpoint: Path, dataset: LeRobotDataset) -> torch.Tensor:
     return action
 
 
-def test_lerobot_train_with_policy_type(lift_dataset, tmp_path):
+def test_lerobot_train_with_policy_type(lift_dataset, tmp_path, tiny_graphddpm_flags):
     log = _train(
-        ["--policy.type=graphddpm", f"--dataset.repo_id={lift_dataset.repo_id}", f"--dataset.root={lift_dataset.root}"],
+        [
+            "--policy.type=graphddpm",
+            f"--dataset.repo_id={lift_dataset.repo_id}",
+            f"--dataset.root={lift_dataset.root}",
+            *tiny_graphddpm_flags,
+        ],
         tmp_path / "run",
     )
     assert "step:6" in log
@@ -83,7 +82,7 @@ def test_lerobot_train_with_policy_type(lift_dataset, tmp_path):
     _run_checkpoint(checkpoint, LeRobotDataset(lift_dataset.repo_id, root=lift_dataset.root))
 
 
-def test_lerobot_train_with_config_path(lift_dataset, tmp_path):
+def test_lerobot_train_with_config_path(lift_dataset, tmp_path, tiny_graphddpm_flags):
     config_path = REPO_ROOT / "configs" / "graphddpm_lift.json"
     assert json.loads(config_path.read_text())["policy"]["type"] == "graphddpm"
     _train(
@@ -91,13 +90,14 @@ def test_lerobot_train_with_config_path(lift_dataset, tmp_path):
             f"--config_path={config_path}",
             f"--dataset.repo_id={lift_dataset.repo_id}",
             f"--dataset.root={lift_dataset.root}",
+            *tiny_graphddpm_flags,
         ],
         tmp_path / "run",
     )
     _check_checkpoint(tmp_path / "run", lift_dataset.root)
 
 
-def test_accelerate_two_cpu_processes(lift_dataset, tmp_path):
+def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_flags):
     """`accelerate launch --multi_gpu --num_processes 2` runs 2 gloo DDP processes on a CPU-only machine
     (`--cpu --num_processes 2` silently runs a single process)."""
     accelerate = Path(sys.executable).with_name("accelerate")
@@ -121,6 +121,7 @@ def test_accelerate_two_cpu_processes(lift_dataset, tmp_path):
             "--policy.type=graphddpm",
             f"--dataset.repo_id={lift_dataset.repo_id}",
             f"--dataset.root={lift_dataset.root}",
+            *tiny_graphddpm_flags,
             *TINY_ARGS,
             f"--output_dir={output_dir}",
         ],
