@@ -31,6 +31,31 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
+def fold_yaw_symmetry(mat: np.ndarray, order: int) -> np.ndarray:
+    """(..., 3, 3) rotations of an object that looks the same after turning by 2*pi/order about its own z-axis ->
+    the equivalent rotation R @ Rz(-k * 2*pi/order) whose yaw (angle of its x-axis in the world xy-plane) lies in
+    [-pi/order, pi/order). ``order`` 1 returns the rotation unchanged.
+
+    The Lift cube's four yaws that differ by 90 deg are one physical state; its raw rotation makes the grasp's
+    wrist turn (cube yaw relative to the gripper, modulo 90 deg) a sawtooth of the features, which the policy
+    did not learn (measured: the first chunk of a demo turned the wrist the wrong way in most demos).
+    """
+    mat = np.asarray(mat, dtype=np.float64)
+    if order < 1:
+        raise ValueError(f"a yaw symmetry order must be >= 1, got {order}")
+    if order == 1:
+        return mat
+    period = 2 * np.pi / order
+    yaw = np.arctan2(mat[..., 1, 0], mat[..., 0, 0])
+    turn = -np.floor(yaw / period + 0.5) * period
+    c, s = np.cos(turn), np.sin(turn)
+    zeros, ones = np.zeros_like(turn), np.ones_like(turn)
+    rz = np.stack(
+        [np.stack([c, -s, zeros], -1), np.stack([s, c, zeros], -1), np.stack([zeros, zeros, ones], -1)], -2
+    )
+    return mat @ rz
+
+
 def matrix_to_rot6d(mat: np.ndarray) -> np.ndarray:
     """(..., 3, 3) -> (..., 6): first column then second column."""
     mat = np.asarray(mat)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_graphdiff.graph.rotation import matrix_to_rot6d
+from lerobot_graphdiff.graph.rotation import fold_yaw_symmetry, matrix_to_rot6d
 from lerobot_graphdiff.graph.spec import (
     ARM_JOINTS_PER_ROBOT,
     FINGERS_PER_ROBOT,
@@ -106,7 +106,8 @@ class SceneGraphReader:
         robot_pos[self._is_link] = data.xipos[self._link_bodies]
         robot_pos[~self._is_link] = data.xpos[self._finger_bodies]
         obj_pos, obj_rot = self.object_poses(sim)
-        obj_rot6d = matrix_to_rot6d(obj_rot)
+        folded = [fold_yaw_symmetry(rot, obj.yaw_symmetry) for rot, obj in zip(obj_rot, spec.objects, strict=True)]
+        obj_rot6d = matrix_to_rot6d(np.asarray(folded).reshape(-1, 3, 3))
 
         features = np.zeros((spec.num_nodes, NODE_FEATURE_DIM), dtype=np.float32)
         features[: len(q), 0] = q

@@ -27,12 +27,13 @@ ENV_STATE_DIM_PER_OBJECT = 9
 
 # Node feature layout, shared by every node type so that all graphs have the same width F:
 #   [0]    joint angle (arm joints) / finger slide position (fingers) / 0 (objects)
-#   [1:7]  6D rotation of the object (first two columns of its rotation matrix, column-major) / 0 (robot)
+#   [1:7]  6D rotation of the object (first two columns of its rotation matrix, column-major; the yaw of a
+#          symmetric object folded, see ObjectNode) / 0 (robot)
 # The node id (the node's index in `node_names`) is not a column: it is static and stored in the topology.
 NODE_FEATURE_NAMES = ("joint_position", "rot6d_0", "rot6d_1", "rot6d_2", "rot6d_3", "rot6d_4", "rot6d_5")
 NODE_FEATURE_DIM = len(NODE_FEATURE_NAMES)
 
-TOPOLOGY_VERSION = 2  # 2: objects also linked to every arm joint (OBJECT_ARM)
+TOPOLOGY_VERSION = 3  # 2: objects also linked to every arm joint (OBJECT_ARM); 3: symmetric objects' yaw folded
 
 
 class NodeType(enum.IntEnum):
@@ -53,11 +54,14 @@ class EdgeType(enum.IntEnum):
 
 @dataclass(frozen=True)
 class ObjectNode:
-    """An object node: its graph name and where MuJoCo keeps its pose (a body or a geom)."""
+    """An object node: its graph name, where MuJoCo keeps its pose (a body or a geom), and its yaw symmetry:
+    ``yaw_symmetry`` n means the object looks the same after a turn of 360/n deg about its own z-axis, and its
+    orientation features are folded to one yaw in [-180/n, 180/n) deg (see ``fold_yaw_symmetry``)."""
 
     name: str
     element: str  # "body" or "geom"
     mujoco_name: str
+    yaw_symmetry: int = 1
 
 
 @dataclass(frozen=True)
@@ -203,13 +207,14 @@ class TaskGraphSpec:
             "edge_type_names": [t.name for t in EdgeType],
             "action_index": self.action_index.tolist(),
             "node_feature_names": list(NODE_FEATURE_NAMES),
+            "object_yaw_symmetry": {obj.name: obj.yaw_symmetry for obj in self.objects},
         }
 
 
 _SPECS = {
     spec.task: spec
     for spec in (
-        TaskGraphSpec("Lift", "lift the cube", ("Panda",), (ObjectNode("cube", "body", "cube_main"),)),
+        TaskGraphSpec("Lift", "lift the cube", ("Panda",), (ObjectNode("cube", "body", "cube_main", yaw_symmetry=4),)),
         TaskGraphSpec(
             "NutAssemblySquare",
             "fit the square nut onto the square peg",

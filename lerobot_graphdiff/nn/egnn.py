@@ -46,6 +46,11 @@ class EGCL(nn.Module):
     robot arm in its (nearly planar) home pose has the same distances to a cube 4 cm to its left as to one
     4 cm to its right, so a distance-only Lift policy did not react to the cube's side at all (measured).
     Gravity and the robot base fix a frame in every task, so direction-aware messages lose no real symmetry.
+
+    ``direction_scales`` (with ``edge_directions``) adds tanh(s * (x_i - x_j)) for every scale s: bounded copies of
+    the relative vector that are steep within ~1/s of zero. A grasp needs centimetre precision, i.e. changes of
+    ~0.02 position units, which a linear layer fed the raw vector only resolves with large weights. Off by default:
+    on Lift (scales 10 and 40, 4000 steps) it measured no gain in success (40 % vs 35-40 %).
     """
 
     def __init__(
@@ -58,8 +63,16 @@ class EGCL(nn.Module):
         distance_rbf: int = 0,
         rbf_max_distance: float = 3.0,
         edge_directions: bool = False,
+        direction_scales: tuple[float, ...] = (),
     ):
         super().__init__()
+        if direction_scales and not edge_directions:
+            raise ValueError("direction_scales needs edge_directions=True")
+        if any(scale <= 0 for scale in direction_scales):
+            raise ValueError(f"direction_scales must be positive, got {tuple(direction_scales)}")
+        self.register_buffer(
+            "direction_scales", torch.tensor([1.0, *direction_scales]).view(-1, 1, 1), persistent=False
+        )
         self.num_coord_channels = num_coord_channels
         self.update_coords = update_coords
         self.eps = eps
@@ -71,7 +84,8 @@ class EGCL(nn.Module):
         self.message_source = nn.Linear(hidden_dim, hidden_dim, bias=False)
         self.message_distance = nn.Linear(num_coord_channels * (1 + distance_rbf), hidden_dim, bias=False)
         self.message_edge = nn.Linear(edge_attr_dim, hidden_dim, bias=False)
-        self.message_direction = nn.Linear(3 * num_coord_channels, hidden_dim, bias=False) if edge_directions else None
+        direction_dim = 3 * num_coord_channels * (1 + len(direction_scales))
+        self.message_direction = nn.Linear(direction_dim, hidden_dim, bias=False) if edge_directions else None
         self.message_mlp = nn.Sequential(nn.SiLU(), nn.Linear(hidden_dim, hidden_dim), nn.SiLU())
         self.node_mlp = nn.Sequential(
             nn.Linear(2 * hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, hidden_dim)
@@ -106,7 +120,7 @@ class EGCL(nn.Module):
             + self.message_edge(edge_attr)
         )
         if self.message_direction is not None:
-            pre = pre + self.message_direction(relative.flatten(-2))
+            pre = pre + self.message_direction(self._direction_features(relative))
         messages = self.message_mlp(pre)  # (B, E, D)
         aggregated = graph.aggregate(messages)
         h = graph.mask_nodes(h + self.node_mlp(torch.cat([h, aggregated], dim=-1)))
@@ -115,6 +129,12 @@ class EGCL(nn.Module):
             shift = direction * self.coord_mlp(messages).unsqueeze(-1)  # (B, E, C, 3)
             x = x + graph.mask_nodes(graph.aggregate(shift))
         return h, x
+
+    def _direction_features(self, relative: Tensor) -> Tensor:
+        """(B, E, C, 3) relative vectors -> (B, E, S * C * 3): the vector and its tanh(s * vector) copies."""
+        scaled = relative.unsqueeze(-3) * self.direction_scales  # (B, E, S, C, 3); scale 1 first
+        features = torch.cat([scaled[..., :1, :, :], torch.tanh(scaled[..., 1:, :, :])], dim=-3)
+        return features.flatten(-3)
 
 
 def egcl_stack(
@@ -126,6 +146,7 @@ def egcl_stack(
     distance_rbf: int = 0,
     rbf_max_distance: float = 3.0,
     edge_directions: bool = False,
+    direction_scales: tuple[float, ...] = (),
 ) -> nn.ModuleList:
     """``num_layers`` identically configured :class:`EGCL` rounds."""
     return nn.ModuleList(
@@ -137,6 +158,7 @@ def egcl_stack(
             distance_rbf=distance_rbf,
             rbf_max_distance=rbf_max_distance,
             edge_directions=edge_directions,
+            direction_scales=direction_scales,
         )
         for _ in range(num_layers)
     )

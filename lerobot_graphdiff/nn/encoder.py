@@ -51,7 +51,7 @@ class GraphEncoder(nn.Module):
         film_condition_dim: width of an extra conditioning vector concatenated to the graph embedding
             before the FiLM generator (e.g. a diffusion-step embedding); 0 for none.
         update_coords: whether the EGCL rounds update the coordinates.
-        distance_rbf / rbf_max_distance / edge_directions: what every EGCL's messages see (see :class:`EGCL`).
+        distance_rbf / rbf_max_distance / edge_directions / direction_scales: what every EGCL's messages see (see :class:`EGCL`).
     """
 
     def __init__(
@@ -70,6 +70,7 @@ class GraphEncoder(nn.Module):
         distance_rbf: int = 0,
         rbf_max_distance: float = 3.0,
         edge_directions: bool = False,
+        direction_scales: tuple[float, ...] = (),
     ):
         super().__init__()
         self.hidden_dim = hidden_dim
@@ -88,6 +89,7 @@ class GraphEncoder(nn.Module):
             distance_rbf=distance_rbf,
             rbf_max_distance=rbf_max_distance,
             edge_directions=edge_directions,
+            direction_scales=direction_scales,
         )
         if film_layers:
             self.film_generator = nn.Sequential(

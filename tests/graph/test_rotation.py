@@ -1,6 +1,9 @@
 import numpy as np
 
+import pytest
+
 from lerobot_graphdiff.graph.rotation import (
+    fold_yaw_symmetry,
     matrix_to_rot6d,
     quat_wxyz_to_matrix,
     quat_wxyz_to_xyzw,
@@ -39,3 +42,25 @@ def test_rot6d_is_first_two_columns_and_inverts():
 def test_rot6d_same_for_q_and_minus_q():
     q = _random_quats(3, seed=2)
     assert np.allclose(matrix_to_rot6d(quat_wxyz_to_matrix(q)), matrix_to_rot6d(quat_wxyz_to_matrix(-q)))
+
+
+def _rot_z(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_fold_yaw_symmetry_maps_equivalent_yaws_to_one_rotation():
+    tilt = quat_wxyz_to_matrix(np.array([0.99, 0.05, -0.08, 0.0]))  # slightly tipped, as a cube in a grasp
+    for yaw in np.linspace(-np.pi, np.pi, 13):
+        base = _rot_z(yaw) @ tilt
+        folded = fold_yaw_symmetry(base, 4)
+        assert np.allclose(folded.T @ folded, np.eye(3), atol=1e-12) and np.linalg.det(folded) == pytest.approx(1.0)
+        assert -np.pi / 4 - 1e-9 <= np.arctan2(folded[1, 0], folded[0, 0]) < np.pi / 4 + 1e-9
+        for k in range(1, 4):  # the same physical cube, body turned by k * 90 deg about its own z-axis
+            assert np.allclose(fold_yaw_symmetry(base @ _rot_z(k * np.pi / 2), 4), folded, atol=1e-9)
+    assert np.allclose(fold_yaw_symmetry(_rot_z(0.3), 4), _rot_z(0.3))
+    assert np.allclose(fold_yaw_symmetry(_rot_z(1.2), 4), _rot_z(1.2 - np.pi / 2))
+    mats = quat_wxyz_to_matrix(_random_quats(4, seed=3))
+    assert np.array_equal(fold_yaw_symmetry(mats, 1), mats)
+    with pytest.raises(ValueError, match="order"):
+        fold_yaw_symmetry(mats, 0)

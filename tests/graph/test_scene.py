@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from lerobot_graphdiff.graph.rotation import matrix_to_rot6d, quat_wxyz_to_matrix, quat_xyzw_to_wxyz
+from lerobot_graphdiff.graph.rotation import (
+    fold_yaw_symmetry,
+    matrix_to_rot6d,
+    quat_wxyz_to_matrix,
+    quat_xyzw_to_wxyz,
+)
 from lerobot_graphdiff.graph.scene import SceneGraphReader
 from lerobot_graphdiff.graph.spec import TASKS, get_task_spec
 from lerobot_graphdiff.sim.make import make_task_env
@@ -49,7 +54,8 @@ def test_object_nodes_equal_object_observations(env_and_reader):
         key = OBJECT_OBS[node.name]
         assert np.allclose(graph.node_positions[first + o], obs[f"{key}_pos"], atol=1e-5)
         # robosuite reports xyzw; converting to wxyz first is what makes these equal
-        expected = matrix_to_rot6d(quat_wxyz_to_matrix(quat_xyzw_to_wxyz(obs[f"{key}_quat"])))
+        rotation = quat_wxyz_to_matrix(quat_xyzw_to_wxyz(obs[f"{key}_quat"]))
+        expected = matrix_to_rot6d(fold_yaw_symmetry(rotation, node.yaw_symmetry))
         assert np.allclose(graph.node_features[first + o, 1:7], expected, atol=1e-5)
         assert np.allclose(graph.environment_state[9 * o : 9 * o + 3], obs[f"{key}_pos"], atol=1e-5)
         assert np.allclose(graph.environment_state[9 * o + 3 : 9 * o + 9], expected, atol=1e-5)

@@ -126,3 +126,23 @@ def test_edge_directions_keep_translation_invariance_and_tell_mirror_images_apar
     h_t, x_t = directed(h, x + shift, edge_attr, graph)
     torch.testing.assert_close(h_t, h_out, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(x_t, x_out + shift, rtol=1e-9, atol=1e-9)
+
+
+def test_direction_scales_resolve_centimetre_offsets_and_keep_translation_invariance():
+    """tanh(s * r) copies of the relative vector: a 1 cm (0.02 unit) shift of the cube node moves the direction
+    features by ~s times more than the raw vector does; outputs stay translation-invariant."""
+    _, h, x, edge_attr, graph = _inputs("Lift")
+    torch.manual_seed(0)
+    layer = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2], edge_directions=True, direction_scales=(10.0, 40.0))
+    layer = layer.double()
+    relative = torch.zeros(1, 1, 1, 3, dtype=torch.float64)
+    shifted = relative + torch.tensor([0.02, 0.0, 0.0], dtype=torch.float64)
+    raw, steep, steepest = (layer._direction_features(shifted) - layer._direction_features(relative)).view(3, 3)[:, 0]
+    assert raw == pytest.approx(0.02)
+    assert steep == pytest.approx(torch.tanh(torch.tensor(0.2)).item())
+    assert steepest > 30 * raw
+    assert layer._direction_features(torch.full((1, 1, 1, 3), 50.0, dtype=torch.float64))[..., 3:].abs().max() <= 1.0
+    h_out, _ = layer(h, x, edge_attr, graph)
+    torch.testing.assert_close(layer(h, x + 0.7, edge_attr, graph)[0], h_out, rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError, match="needs edge_directions"):
+        EGCL(8, 8, direction_scales=(10.0,))

@@ -44,6 +44,9 @@ class GraphDDPMConfig(PreTrainedConfig):
         edge_directions: messages also see the relative vectors between nodes (base-relative world axes), which
             makes the policy translation- but not rotation-invariant; False gives the thesis' pure EGNN
             (distances only), which cannot tell mirror-image scenes apart (see :class:`~lerobot_graphdiff.nn.EGCL`).
+        direction_scales: with edge_directions, messages also see tanh(s * relative vector) for each s (in processed
+            position units, ~0.47 m for Lift): steep near zero, so centimetre offsets (a gripper beside the cube)
+            move the messages as much as metres do; () (default) for the raw vector only (no gain measured on Lift).
         noise_scheduler_type: "DDPM" or "DDIM" (diffusers). num_train_timesteps: K.
         num_inference_steps: reverse steps at inference (None: K).
         beta_schedule / beta_start / beta_end, prediction_type, clip_sample / clip_sample_range: as diffusers.
@@ -79,6 +82,7 @@ class GraphDDPMConfig(PreTrainedConfig):
     distance_rbf: int = 0
     rbf_max_distance: float = 3.0
     edge_directions: bool = True
+    direction_scales: tuple[float, ...] = ()
 
     # Diffusion.
     noise_scheduler_type: str = "DDPM"
@@ -126,6 +130,14 @@ class GraphDDPMConfig(PreTrainedConfig):
                 f"GraphDDPMConfig.distance_rbf must be >= 0 and rbf_max_distance > 0, got {self.distance_rbf} "
                 f"and {self.rbf_max_distance}"
             )
+        self.direction_scales = tuple(float(scale) for scale in self.direction_scales)
+        if self.direction_scales and not self.edge_directions:
+            raise ValueError(
+                f"GraphDDPMConfig.direction_scales={self.direction_scales} needs edge_directions=True "
+                "(or set direction_scales=[])"
+            )
+        if any(scale <= 0 for scale in self.direction_scales):
+            raise ValueError(f"GraphDDPMConfig.direction_scales must be positive, got {self.direction_scales}")
         if self.encoder_layers < 0:
             raise ValueError(f"GraphDDPMConfig.encoder_layers must be >= 0, got {self.encoder_layers}")
         if self.hidden_dim % 2:

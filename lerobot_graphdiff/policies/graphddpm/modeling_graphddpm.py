@@ -53,6 +53,7 @@ class GraphNoisePredictor(nn.Module):
         distance_rbf: int = 0,
         rbf_max_distance: float = 3.0,
         edge_directions: bool = False,
+        direction_scales: tuple[float, ...] = (),
     ):
         super().__init__()
         # Node input: the noisy trajectory and the encoder's embedding of that node.
@@ -69,6 +70,7 @@ class GraphNoisePredictor(nn.Module):
             distance_rbf=distance_rbf,
             rbf_max_distance=rbf_max_distance,
             edge_directions=edge_directions,
+            direction_scales=direction_scales,
         )
         self.global_context = nn.ModuleList(GlobalContext(hidden_dim) for _ in range(num_layers))
         self.head = nn.Sequential(nn.Linear(hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, horizon))
@@ -120,6 +122,7 @@ class GraphDDPMNetwork(nn.Module):
             distance_rbf=config.distance_rbf,
             rbf_max_distance=config.rbf_max_distance,
             edge_directions=config.edge_directions,
+            direction_scales=tuple(config.direction_scales),
         )
         self.step_encoder = DiffusionStepEncoder(hidden)
         self.noise_predictor = GraphNoisePredictor(
@@ -132,6 +135,7 @@ class GraphDDPMNetwork(nn.Module):
             distance_rbf=config.distance_rbf,
             rbf_max_distance=config.rbf_max_distance,
             edge_directions=config.edge_directions,
+            direction_scales=tuple(config.direction_scales),
         )
 
     def graph(self) -> GraphStructure:
