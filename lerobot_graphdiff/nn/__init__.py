@@ -4,7 +4,7 @@ Every module works on batched dense node tensors ``(B, N, ·)`` over one fixed t
 (``edge_index`` (2, E), ``edge_type`` (E,)); see :class:`GraphStructure`.
 """
 
-from lerobot_graphdiff.nn.egnn import EGCL, GlobalContext, egcl_stack, gaussian_rbf
+from lerobot_graphdiff.nn.egnn import EGCL, GlobalContext, MessageGeometry, egcl_stack, gaussian_rbf
 from lerobot_graphdiff.nn.embeddings import DiffusionStepEncoder, sinusoidal_embedding
 from lerobot_graphdiff.nn.encoder import FiLM, GraphEncoder, GraphEncoding, apply_film
 from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
@@ -17,6 +17,7 @@ __all__ = [
     "GraphEncoder",
     "GraphEncoding",
     "GraphStructure",
+    "MessageGeometry",
     "apply_film",
     "egcl_stack",
     "gaussian_rbf",

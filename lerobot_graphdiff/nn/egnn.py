@@ -8,6 +8,8 @@ all channels.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor, nn
 
@@ -23,6 +25,33 @@ def gaussian_rbf(distance: Tensor, num_basis: int, max_distance: float) -> Tenso
     return rbf.flatten(-2)
 
 
+@dataclass(frozen=True)
+class MessageGeometry:
+    """What an :class:`EGCL`'s messages see of the geometry besides the squared distances (validated here once).
+
+    distance_rbf: Gaussian radial-basis functions per distance (0: none); rbf_max_distance: the last centre.
+    edge_directions: the relative vectors x_i - x_j themselves. direction_scales: tanh(s * (x_i - x_j)) copies,
+    one per scale (needs ``edge_directions``). See :class:`EGCL` for why each exists.
+    """
+
+    distance_rbf: int = 0
+    rbf_max_distance: float = 3.0
+    edge_directions: bool = False
+    direction_scales: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "direction_scales", tuple(float(scale) for scale in self.direction_scales))
+        if self.distance_rbf < 0 or self.rbf_max_distance <= 0:
+            raise ValueError(
+                f"distance_rbf must be >= 0 and rbf_max_distance > 0, got {self.distance_rbf} and "
+                f"{self.rbf_max_distance}"
+            )
+        if self.direction_scales and not self.edge_directions:
+            raise ValueError(f"direction_scales={self.direction_scales} needs edge_directions=True")
+        if any(scale <= 0 for scale in self.direction_scales):
+            raise ValueError(f"direction_scales must be positive, got {self.direction_scales}")
+
+
 class EGCL(nn.Module):
     """One E(n)-equivariant graph convolution layer.
 
@@ -34,7 +63,7 @@ class EGCL(nn.Module):
     ``phi_x`` ends in a bias-free linear layer initialised with gain 0.001 (as in the reference EGNN), and the
     relative vectors are divided by (distance + 1), so coinciding nodes give finite values and gradients.
 
-    ``distance_rbf`` > 0 adds a Gaussian radial-basis expansion of each distance (``rbf_max_distance`` in
+    ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``distance_rbf`` > 0 adds a Gaussian radial-basis expansion of each distance (``rbf_max_distance`` in
     coordinate units) to the squared distance the reference EGNN uses: a few centimetres of difference in a
     0.1-1 m distance is a tiny change of one input, which the message MLP learns to resolve far more slowly
     than a shift across basis functions (measured: a Lift policy with squared distances only did not react
@@ -60,32 +89,27 @@ class EGCL(nn.Module):
         num_coord_channels: int = 1,
         update_coords: bool = False,
         eps: float = 1e-8,
-        distance_rbf: int = 0,
-        rbf_max_distance: float = 3.0,
-        edge_directions: bool = False,
-        direction_scales: tuple[float, ...] = (),
+        geometry: MessageGeometry = MessageGeometry(),
     ):
         super().__init__()
-        if direction_scales and not edge_directions:
-            raise ValueError("direction_scales needs edge_directions=True")
-        if any(scale <= 0 for scale in direction_scales):
-            raise ValueError(f"direction_scales must be positive, got {tuple(direction_scales)}")
         self.register_buffer(
-            "direction_scales", torch.tensor([1.0, *direction_scales]).view(-1, 1, 1), persistent=False
+            "direction_scales", torch.tensor([1.0, *geometry.direction_scales]).view(-1, 1, 1), persistent=False
         )
         self.num_coord_channels = num_coord_channels
         self.update_coords = update_coords
         self.eps = eps
-        self.distance_rbf = distance_rbf
-        self.rbf_max_distance = rbf_max_distance
+        self.distance_rbf = geometry.distance_rbf
+        self.rbf_max_distance = geometry.rbf_max_distance
         # The first message layer acts on [h_i, h_j, d_ij^2, a_ij]; it is split so that the node terms are
         # computed once per node instead of once per edge (same function, fewer multiplications).
         self.message_target = nn.Linear(hidden_dim, hidden_dim)
         self.message_source = nn.Linear(hidden_dim, hidden_dim, bias=False)
-        self.message_distance = nn.Linear(num_coord_channels * (1 + distance_rbf), hidden_dim, bias=False)
+        self.message_distance = nn.Linear(num_coord_channels * (1 + geometry.distance_rbf), hidden_dim, bias=False)
         self.message_edge = nn.Linear(edge_attr_dim, hidden_dim, bias=False)
-        direction_dim = 3 * num_coord_channels * (1 + len(direction_scales))
-        self.message_direction = nn.Linear(direction_dim, hidden_dim, bias=False) if edge_directions else None
+        direction_dim = 3 * num_coord_channels * (1 + len(geometry.direction_scales))
+        self.message_direction = (
+            nn.Linear(direction_dim, hidden_dim, bias=False) if geometry.edge_directions else None
+        )
         self.message_mlp = nn.Sequential(nn.SiLU(), nn.Linear(hidden_dim, hidden_dim), nn.SiLU())
         self.node_mlp = nn.Sequential(
             nn.Linear(2 * hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, hidden_dim)
@@ -143,23 +167,11 @@ def egcl_stack(
     edge_attr_dim: int,
     num_coord_channels: int,
     update_coords: bool,
-    distance_rbf: int = 0,
-    rbf_max_distance: float = 3.0,
-    edge_directions: bool = False,
-    direction_scales: tuple[float, ...] = (),
+    geometry: MessageGeometry = MessageGeometry(),
 ) -> nn.ModuleList:
     """``num_layers`` identically configured :class:`EGCL` rounds."""
     return nn.ModuleList(
-        EGCL(
-            hidden_dim,
-            edge_attr_dim,
-            num_coord_channels,
-            update_coords=update_coords,
-            distance_rbf=distance_rbf,
-            rbf_max_distance=rbf_max_distance,
-            edge_directions=edge_directions,
-            direction_scales=direction_scales,
-        )
+        EGCL(hidden_dim, edge_attr_dim, num_coord_channels, update_coords=update_coords, geometry=geometry)
         for _ in range(num_layers)
     )
 

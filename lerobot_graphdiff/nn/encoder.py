@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from lerobot_graphdiff.nn.egnn import egcl_stack
+from lerobot_graphdiff.nn.egnn import MessageGeometry, egcl_stack
 from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
 
 
@@ -51,7 +51,7 @@ class GraphEncoder(nn.Module):
         film_condition_dim: width of an extra conditioning vector concatenated to the graph embedding
             before the FiLM generator (e.g. a diffusion-step embedding); 0 for none.
         update_coords: whether the EGCL rounds update the coordinates.
-        distance_rbf / rbf_max_distance / edge_directions / direction_scales: what every EGCL's messages see (see :class:`EGCL`).
+        geometry: what every EGCL's messages see (:class:`MessageGeometry`).
     """
 
     def __init__(
@@ -67,10 +67,7 @@ class GraphEncoder(nn.Module):
         film_layers: int = 0,
         film_condition_dim: int = 0,
         update_coords: bool = True,
-        distance_rbf: int = 0,
-        rbf_max_distance: float = 3.0,
-        edge_directions: bool = False,
-        direction_scales: tuple[float, ...] = (),
+        geometry: MessageGeometry = MessageGeometry(),
     ):
         super().__init__()
         self.hidden_dim = hidden_dim
@@ -86,10 +83,7 @@ class GraphEncoder(nn.Module):
             edge_dim,
             num_coord_channels,
             update_coords,
-            distance_rbf=distance_rbf,
-            rbf_max_distance=rbf_max_distance,
-            edge_directions=edge_directions,
-            direction_scales=direction_scales,
+            geometry=geometry,
         )
         if film_layers:
             self.film_generator = nn.Sequential(

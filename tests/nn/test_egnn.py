@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from lerobot_graphdiff.graph.spec import get_task_spec
-from lerobot_graphdiff.nn import EGCL, GraphStructure
+from lerobot_graphdiff.nn import EGCL, GraphStructure, MessageGeometry
 
 torch.set_num_threads(2)
 
@@ -26,7 +26,7 @@ def _inputs(task: str, batch: int = 3, channels: int = 2, dim: int = 32, seed: i
     h = torch.randn(batch, spec.num_nodes, dim, generator=g, dtype=torch.float64)
     x = torch.randn(batch, spec.num_nodes, channels, 3, generator=g, dtype=torch.float64)
     edge_attr = torch.randn(graph.edge_index.shape[1], 8, generator=g, dtype=torch.float64)
-    layer = EGCL(dim, 8, num_coord_channels=channels, update_coords=True, distance_rbf=8).double()
+    layer = EGCL(dim, 8, num_coord_channels=channels, update_coords=True, geometry=MessageGeometry(distance_rbf=8)).double()
     # The gain-0.001 init makes coordinate updates tiny; scale them up so the test can see a wrong transform.
     with torch.no_grad():
         layer.coord_mlp[-1].weight.mul_(1000.0)
@@ -117,7 +117,9 @@ def test_edge_directions_keep_translation_invariance_and_tell_mirror_images_apar
     _, h, x, edge_attr, graph = _inputs("Lift")
     torch.manual_seed(0)
     plain = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2]).double()
-    directed = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2], update_coords=True, edge_directions=True).double()
+    directed = EGCL(
+        h.shape[-1], 8, num_coord_channels=x.shape[-2], update_coords=True, geometry=MessageGeometry(edge_directions=True)
+    ).double()
     mirror = torch.diag(torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64))
     torch.testing.assert_close(plain(h, x @ mirror, edge_attr, graph)[0], plain(h, x, edge_attr, graph)[0])
     h_out, x_out = directed(h, x, edge_attr, graph)
@@ -133,7 +135,8 @@ def test_direction_scales_resolve_centimetre_offsets_and_keep_translation_invari
     features by ~s times more than the raw vector does; outputs stay translation-invariant."""
     _, h, x, edge_attr, graph = _inputs("Lift")
     torch.manual_seed(0)
-    layer = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2], edge_directions=True, direction_scales=(10.0, 40.0))
+    geometry = MessageGeometry(edge_directions=True, direction_scales=(10.0, 40.0))
+    layer = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2], geometry=geometry)
     layer = layer.double()
     relative = torch.zeros(1, 1, 1, 3, dtype=torch.float64)
     shifted = relative + torch.tensor([0.02, 0.0, 0.0], dtype=torch.float64)
@@ -145,4 +148,4 @@ def test_direction_scales_resolve_centimetre_offsets_and_keep_translation_invari
     h_out, _ = layer(h, x, edge_attr, graph)
     torch.testing.assert_close(layer(h, x + 0.7, edge_attr, graph)[0], h_out, rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match="needs edge_directions"):
-        EGCL(8, 8, direction_scales=(10.0,))
+        MessageGeometry(direction_scales=(10.0,))

@@ -3,7 +3,14 @@
 import torch
 
 from lerobot_graphdiff.graph.spec import EdgeType, get_task_spec
-from lerobot_graphdiff.nn import DiffusionStepEncoder, GraphEncoder, GraphStructure, apply_film, sinusoidal_embedding
+from lerobot_graphdiff.nn import (
+    DiffusionStepEncoder,
+    GraphEncoder,
+    GraphStructure,
+    MessageGeometry,
+    apply_film,
+    sinusoidal_embedding,
+)
 
 torch.set_num_threads(2)
 
@@ -17,7 +24,7 @@ def _encoder(spec, film_layers=3, condition=0):
         num_node_ids=30,
         node_id_dim=8,
         num_edge_types=len(EdgeType),
-        distance_rbf=8,
+        geometry=MessageGeometry(distance_rbf=8),
         edge_dim=8,
         num_coord_channels=2,
         film_layers=film_layers,

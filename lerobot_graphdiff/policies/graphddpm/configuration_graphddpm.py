@@ -8,6 +8,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
 
 from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.nn.egnn import MessageGeometry
 
 NOISE_SCHEDULERS = ("DDPM", "DDIM")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
@@ -125,19 +126,11 @@ class GraphDDPMConfig(PreTrainedConfig):
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"GraphDDPMConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.distance_rbf < 0 or self.rbf_max_distance <= 0:
-            raise ValueError(
-                f"GraphDDPMConfig.distance_rbf must be >= 0 and rbf_max_distance > 0, got {self.distance_rbf} "
-                f"and {self.rbf_max_distance}"
-            )
         self.direction_scales = tuple(float(scale) for scale in self.direction_scales)
-        if self.direction_scales and not self.edge_directions:
-            raise ValueError(
-                f"GraphDDPMConfig.direction_scales={self.direction_scales} needs edge_directions=True "
-                "(or set direction_scales=[])"
-            )
-        if any(scale <= 0 for scale in self.direction_scales):
-            raise ValueError(f"GraphDDPMConfig.direction_scales must be positive, got {self.direction_scales}")
+        try:
+            self.message_geometry()
+        except ValueError as err:
+            raise ValueError(f"GraphDDPMConfig: {err}") from None
         if self.encoder_layers < 0:
             raise ValueError(f"GraphDDPMConfig.encoder_layers must be >= 0, got {self.encoder_layers}")
         if self.hidden_dim % 2:
@@ -202,6 +195,10 @@ class GraphDDPMConfig(PreTrainedConfig):
 
     def get_scheduler_preset(self) -> DiffuserSchedulerConfig:
         return DiffuserSchedulerConfig(name=self.scheduler_name, num_warmup_steps=self.scheduler_warmup_steps)
+
+    def message_geometry(self) -> MessageGeometry:
+        """What the EGCL messages of encoder and noise predictor see (validated by :class:`MessageGeometry`)."""
+        return MessageGeometry(self.distance_rbf, self.rbf_max_distance, self.edge_directions, self.direction_scales)
 
     def validate_features(self) -> None:
         """Check the dataset features against the graph (called once the topology is known)."""

@@ -26,6 +26,7 @@ from lerobot_graphdiff.nn import (
     GraphEncoder,
     GraphEncoding,
     GraphStructure,
+    MessageGeometry,
     apply_film,
     egcl_stack,
 )
@@ -50,10 +51,7 @@ class GraphNoisePredictor(nn.Module):
         num_edge_types: int,
         edge_dim: int,
         num_coord_channels: int,
-        distance_rbf: int = 0,
-        rbf_max_distance: float = 3.0,
-        edge_directions: bool = False,
-        direction_scales: tuple[float, ...] = (),
+        geometry: MessageGeometry = MessageGeometry(),
     ):
         super().__init__()
         # Node input: the noisy trajectory and the encoder's embedding of that node.
@@ -67,10 +65,7 @@ class GraphNoisePredictor(nn.Module):
             edge_dim,
             num_coord_channels,
             False,
-            distance_rbf=distance_rbf,
-            rbf_max_distance=rbf_max_distance,
-            edge_directions=edge_directions,
-            direction_scales=direction_scales,
+            geometry=geometry,
         )
         self.global_context = nn.ModuleList(GlobalContext(hidden_dim) for _ in range(num_layers))
         self.head = nn.Sequential(nn.Linear(hidden_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, horizon))
@@ -119,10 +114,7 @@ class GraphDDPMNetwork(nn.Module):
             film_layers=config.denoiser_layers,
             film_condition_dim=hidden,
             update_coords=config.encoder_update_coords,
-            distance_rbf=config.distance_rbf,
-            rbf_max_distance=config.rbf_max_distance,
-            edge_directions=config.edge_directions,
-            direction_scales=tuple(config.direction_scales),
+            geometry=config.message_geometry(),
         )
         self.step_encoder = DiffusionStepEncoder(hidden)
         self.noise_predictor = GraphNoisePredictor(
@@ -132,10 +124,7 @@ class GraphDDPMNetwork(nn.Module):
             num_edge_types,
             config.edge_type_embed_dim,
             config.n_obs_steps,
-            distance_rbf=config.distance_rbf,
-            rbf_max_distance=config.rbf_max_distance,
-            edge_directions=config.edge_directions,
-            direction_scales=tuple(config.direction_scales),
+            geometry=config.message_geometry(),
         )
 
     def graph(self) -> GraphStructure:
