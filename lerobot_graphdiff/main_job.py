@@ -48,10 +48,11 @@ class JobSize:
     policy_overrides: tuple[str, ...] = ()
 
 
-# ~0.15 s per step on 2 cores with cached items: 7000 steps (~18 min) fit the 30-minute budget of a first run.
+# configs/graphddpm_lift.json (hidden 128) trains at ~0.11 s per step on 2 cores with cached items: 10000 steps
+# (~19 min) leave the demos, the conversion and 50 eval episodes inside the 30-minute budget of a first run.
 FULL = JobSize(
     num_demos=200,
-    train_steps=7000,
+    train_steps=10000,
     batch_size=64,
     eval_episodes=50,
     eval_batch_size=10,
