@@ -63,8 +63,8 @@ class EGCL(nn.Module):
     ``phi_x`` ends in a bias-free linear layer initialised with gain 0.001 (as in the reference EGNN), and the
     relative vectors are divided by (distance + 1), so coinciding nodes give finite values and gradients.
 
-    ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``distance_rbf`` > 0 adds a Gaussian radial-basis expansion of each distance (``rbf_max_distance`` in
-    coordinate units) to the squared distance the reference EGNN uses: a few centimetres of difference in a
+    ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``distance_rbf`` > 0 adds a
+    Gaussian radial-basis expansion of each distance (``rbf_max_distance`` in coordinate units) to the squared distance the reference EGNN uses: a few centimetres of difference in a
     0.1-1 m distance is a tiny change of one input, which the message MLP learns to resolve far more slowly
     than a shift across basis functions (measured: a Lift policy with squared distances only did not react
     to the cube's position).
@@ -156,6 +156,8 @@ class EGCL(nn.Module):
 
     def _direction_features(self, relative: Tensor) -> Tensor:
         """(B, E, C, 3) relative vectors -> (B, E, S * C * 3): the vector and its tanh(s * vector) copies."""
+        if len(self.direction_scales) == 1:  # no scales: the raw vector only (the default, on every layer's path)
+            return relative.flatten(-2)
         scaled = relative.unsqueeze(-3) * self.direction_scales  # (B, E, S, C, 3); scale 1 first
         features = torch.cat([scaled[..., :1, :, :], torch.tanh(scaled[..., 1:, :, :])], dim=-3)
         return features.flatten(-3)

@@ -26,7 +26,8 @@ def _inputs(task: str, batch: int = 3, channels: int = 2, dim: int = 32, seed: i
     h = torch.randn(batch, spec.num_nodes, dim, generator=g, dtype=torch.float64)
     x = torch.randn(batch, spec.num_nodes, channels, 3, generator=g, dtype=torch.float64)
     edge_attr = torch.randn(graph.edge_index.shape[1], 8, generator=g, dtype=torch.float64)
-    layer = EGCL(dim, 8, num_coord_channels=channels, update_coords=True, geometry=MessageGeometry(distance_rbf=8)).double()
+    geometry = MessageGeometry(distance_rbf=8)
+    layer = EGCL(dim, 8, num_coord_channels=channels, update_coords=True, geometry=geometry).double()
     # The gain-0.001 init makes coordinate updates tiny; scale them up so the test can see a wrong transform.
     with torch.no_grad():
         layer.coord_mlp[-1].weight.mul_(1000.0)

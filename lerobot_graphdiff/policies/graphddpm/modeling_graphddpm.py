@@ -102,6 +102,7 @@ class GraphDDPMNetwork(nn.Module):
         self.register_buffer("node_to_action", one_hot / one_hot.sum(0).clamp(min=1.0), persistent=False)
 
         hidden = config.hidden_dim
+        geometry = config.message_geometry()
         self.encoder = GraphEncoder(
             feature_dim=config.n_obs_steps * config.node_feature_dim,
             hidden_dim=hidden,
@@ -114,7 +115,7 @@ class GraphDDPMNetwork(nn.Module):
             film_layers=config.denoiser_layers,
             film_condition_dim=hidden,
             update_coords=config.encoder_update_coords,
-            geometry=config.message_geometry(),
+            geometry=geometry,
         )
         self.step_encoder = DiffusionStepEncoder(hidden)
         self.noise_predictor = GraphNoisePredictor(
@@ -124,7 +125,7 @@ class GraphDDPMNetwork(nn.Module):
             num_edge_types,
             config.edge_type_embed_dim,
             config.n_obs_steps,
-            geometry=config.message_geometry(),
+            geometry=geometry,
         )
 
     def graph(self) -> GraphStructure:
