@@ -230,11 +230,12 @@ def evaluate_policy(
 
 
 def chunk_latency_ms(checkpoint: Path, repeats: int = 10) -> float:
-    """Median wall time of one ``predict_action_chunk`` on a zero observation shaped like the policy's inputs,
-    with :data:`EVAL_SAMPLER`, for any LeRobot policy checkpoint (the first, warm-up call is not counted)."""
+    """Median wall time of one ``predict_action_chunk`` on a zero observation shaped like the policy's inputs
+    (passed once through the checkpoint's own preprocessor, which is not timed), with :data:`EVAL_SAMPLER`, for
+    any LeRobot policy checkpoint (the first, warm-up call is not counted)."""
     import torch
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.policies.factory import get_policy_class
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
     import lerobot_graphdiff  # noqa: F401  registers the policy types
 
@@ -242,7 +243,9 @@ def chunk_latency_ms(checkpoint: Path, repeats: int = 10) -> float:
     for key, value in EVAL_SAMPLER.items():
         setattr(cfg, key, value)
     policy = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).eval()
-    batch = {key: torch.zeros(1, cfg.n_obs_steps, *feature.shape) for key, feature in cfg.input_features.items()}
+    preprocessor, _ = make_pre_post_processors(cfg, pretrained_path=str(checkpoint))
+    raw = {key: torch.zeros(1, cfg.n_obs_steps, *feature.shape) for key, feature in cfg.input_features.items()}
+    batch = preprocessor(raw)
     times = []
     with torch.no_grad():
         for _ in range(repeats + 1):

@@ -23,6 +23,8 @@ OBS_STATE = "observation.state"
 OBS_ENV_STATE = "observation.environment_state"
 OBS_NODE_POSITIONS = "observation.graph.node_positions"
 OBS_NODE_FEATURES = "observation.graph.node_features"
+# Made by the policies' preprocessor (not a dataset column): node positions standardised per node and axis.
+OBS_NODE_POSITIONS_STANDARDIZED = "observation.graph.node_positions_standardized"
 ACTION = "action"
 
 TOPOLOGY_FILE = "meta/graph_topology.json"

@@ -16,7 +16,10 @@ import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.processor import ObservationProcessorStep
 
-from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS, OBS_NODE_POSITIONS_STANDARDIZED
+
+# Nodes that hardly move (a robot base) would be divided by ~0 when standardised: floor their std (metres).
+POSITION_STD_FLOOR = 0.01
 
 
 def base_node_indices(topology: dict) -> list[int]:
@@ -52,16 +55,39 @@ def isotropic_position_scale(position_stats: dict, origin_nodes: list[int]) -> f
     return scale
 
 
+def per_node_position_standardization(
+    position_stats: dict, origin_nodes: list[int], scale: float, std_floor: float = POSITION_STD_FLOOR
+) -> tuple[list, list]:
+    """Per-node (N, 3) mean and std of the *processed* positions ``(p - origin) / scale``, from per-node stats.
+
+    The origin is the mean of the origin nodes' mean positions (the robot bases do not move), so standardised
+    positions stay invariant to a translation of the whole scene.
+    """
+    mean = np.asarray(position_stats.get("mean", []), dtype=np.float64).reshape(-1, 3)
+    std = np.asarray(position_stats.get("std", []), dtype=np.float64).reshape(-1, 3)
+    if len(mean) <= 1 or mean.shape != std.shape:
+        raise ValueError(
+            f"standardized node positions need per-node (N, 3) mean and std of {OBS_NODE_POSITIONS}, got shape "
+            f"{mean.shape}: use a dataset written by graphdiff-convert (it stores per-node statistics)"
+        )
+    origin = mean[origin_nodes].mean(axis=0)
+    return ((mean - origin) / scale).tolist(), (np.maximum(std, std_floor) / scale).tolist()
+
+
 @dataclass
 class GraphObservationProcessorStep(ObservationProcessorStep):
     """Batch unbatched node tensors (N, ·) and map node positions to ``(p - origin) / scale``.
 
     ``origin_nodes``: indices whose mean position is the per-frame origin. ``scale``: one float (metres per
     unit); None means the processor was built without dataset statistics and positions cannot be used.
+    ``node_mean`` / ``node_std`` ((N, 3), processed units, see :func:`per_node_position_standardization`): when
+    set, the step also writes ``OBS_NODE_POSITIONS_STANDARDIZED`` = (processed positions - node_mean) / node_std.
     """
 
     origin_nodes: list[int] = field(default_factory=list)
     scale: float | None = None
+    node_mean: list | None = None
+    node_std: list | None = None
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         for key in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS):
@@ -77,11 +103,17 @@ class GraphObservationProcessorStep(ObservationProcessorStep):
             )
         positions = torch.as_tensor(observation[OBS_NODE_POSITIONS])
         origin = positions[..., self.origin_nodes, :].mean(dim=-2, keepdim=True)
-        observation[OBS_NODE_POSITIONS] = (positions - origin) / self.scale
+        processed = (positions - origin) / self.scale
+        observation[OBS_NODE_POSITIONS] = processed
+        if self.node_mean is not None:
+            mean = torch.as_tensor(self.node_mean, dtype=processed.dtype, device=processed.device)
+            std = torch.as_tensor(self.node_std, dtype=processed.dtype, device=processed.device)
+            observation[OBS_NODE_POSITIONS_STANDARDIZED] = (processed - mean) / std
         return observation
 
     def get_config(self) -> dict[str, Any]:
-        return {"origin_nodes": list(self.origin_nodes), "scale": self.scale}
+        return {"origin_nodes": list(self.origin_nodes), "scale": self.scale, "node_mean": self.node_mean,
+                "node_std": self.node_std}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

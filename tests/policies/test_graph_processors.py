@@ -4,13 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS, OBS_NODE_POSITIONS_STANDARDIZED
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.policies.graph_processors import (
     GraphObservationProcessorStep,
     base_node_indices,
     floor_stats_range,
     isotropic_position_scale,
+    per_node_position_standardization,
 )
 
 
@@ -50,3 +51,29 @@ def test_stats_floor_widens_only_near_constant_entries():
     np.testing.assert_allclose(out["min"], [-1.0, 0.5e-6 - 0.05], rtol=1e-6)
     np.testing.assert_allclose(out["max"], [1.0, 0.5e-6 + 0.05], rtol=1e-6)
     np.testing.assert_allclose(out["std"], [0.5, 0.05])
+
+
+def test_standardized_positions_use_each_nodes_own_statistics():
+    stats = {
+        "mean": np.array([[1.0, 1.0, 0.0], [1.5, 1.0, 0.2], [1.2, 0.8, 0.0]]),  # (N, 3): base, joint, cube
+        "std": np.array([[0.0, 0.0, 0.0], [0.1, 0.2, 0.05], [0.03, 0.03, 0.001]]),
+    }
+    mean, std = per_node_position_standardization(stats, [0], scale=0.5, std_floor=0.01)
+    np.testing.assert_allclose(mean, [[0, 0, 0], [1.0, 0, 0.4], [0.4, -0.4, 0]])
+    np.testing.assert_allclose(std, [[0.02, 0.02, 0.02], [0.2, 0.4, 0.1], [0.06, 0.06, 0.02]])  # floored at 1 cm
+    step = GraphObservationProcessorStep(origin_nodes=[0], scale=0.5, node_mean=mean, node_std=std)
+    positions = torch.as_tensor(stats["mean"], dtype=torch.float32).expand(4, 2, 3, 3).clone()
+    positions[0, 1, 2] += torch.tensor([0.03, -0.06, 0.0])  # cube one std forward, two to the right
+    out = step.observation({OBS_NODE_POSITIONS: positions.clone()})
+    standardized = out[OBS_NODE_POSITIONS_STANDARDIZED]
+    expected = torch.zeros(4, 2, 3, 3)
+    expected[0, 1, 2] = torch.tensor([1.0, -2.0, 0.0])
+    torch.testing.assert_close(standardized, expected, rtol=1e-5, atol=1e-5)
+    moved = step.observation({OBS_NODE_POSITIONS: positions + torch.tensor([3.0, -1.0, 2.0])})
+    torch.testing.assert_close(moved[OBS_NODE_POSITIONS_STANDARDIZED], standardized, rtol=1e-4, atol=1e-4)
+    # without per-node statistics there is nothing to standardise by
+    with pytest.raises(ValueError, match="per-node"):
+        per_node_position_standardization({"mean": np.zeros(3), "std": np.ones(3)}, [0], scale=1.0)
+    assert OBS_NODE_POSITIONS_STANDARDIZED not in GraphObservationProcessorStep([0], 0.5).observation(
+        {OBS_NODE_POSITIONS: positions.clone()}
+    )

@@ -48,6 +48,11 @@ class GraphDDPMConfig(PreTrainedConfig):
         direction_scales: with edge_directions, messages also see tanh(s * relative vector) for each s (in processed
             position units, ~0.47 m for Lift): steep near zero, so centimetre offsets (a gripper beside the cube)
             move the messages as much as metres do; () (default) for the raw vector only (no gain measured on Lift).
+        standardized_positions: the encoder's node inputs also get each node's position standardised by that node's
+            own dataset mean and std (per axis, after the base-relative isotropic scaling; made by the preprocessor).
+            The EGNN coordinates keep the geometry; these inputs make a few centimetres of cube displacement a
+            change of ~1 instead of ~0.06, which the network otherwise learns to use far too slowly (measured:
+            without them the first chunk's reach hardly depends on where the cube is).
         noise_scheduler_type: "DDPM" or "DDIM" (diffusers). num_train_timesteps: K.
         num_inference_steps: reverse steps at inference (None: K).
         beta_schedule / beta_start / beta_end, prediction_type, clip_sample / clip_sample_range: as diffusers.
@@ -84,6 +89,7 @@ class GraphDDPMConfig(PreTrainedConfig):
     rbf_max_distance: float = 3.0
     edge_directions: bool = True
     direction_scales: tuple[float, ...] = ()
+    standardized_positions: bool = False
 
     # Diffusion.
     noise_scheduler_type: str = "DDPM"

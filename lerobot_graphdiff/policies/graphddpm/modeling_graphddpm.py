@@ -18,7 +18,13 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
 from torch import Tensor, nn
 
-from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS, read_topology
+from lerobot_graphdiff.graph.features import (
+    ACTION,
+    OBS_NODE_FEATURES,
+    OBS_NODE_POSITIONS,
+    OBS_NODE_POSITIONS_STANDARDIZED,
+    read_topology,
+)
 from lerobot_graphdiff.nn import (
     DiffusionStepEncoder,
     FiLM,
@@ -104,7 +110,7 @@ class GraphDDPMNetwork(nn.Module):
         hidden = config.hidden_dim
         geometry = config.message_geometry()
         self.encoder = GraphEncoder(
-            feature_dim=config.n_obs_steps * config.node_feature_dim,
+            feature_dim=config.n_obs_steps * (config.node_feature_dim + 3 * config.standardized_positions),
             hidden_dim=hidden,
             num_layers=config.encoder_layers,
             num_node_ids=config.max_node_ids,
@@ -128,12 +134,23 @@ class GraphDDPMNetwork(nn.Module):
             geometry=geometry,
         )
 
+        self.observation_keys = (OBS_NODE_FEATURES, OBS_NODE_POSITIONS) + (
+            (OBS_NODE_POSITIONS_STANDARDIZED,) if config.standardized_positions else ()
+        )
+
     def graph(self) -> GraphStructure:
         return GraphStructure(self.edge_index, len(self.node_ids))
 
     def encode(self, batch: dict[str, Tensor], graph: GraphStructure) -> GraphEncoding:
-        """batch: node features (B, T, N, F) and positions (B, T, N, 3), already processed."""
+        """batch: node features (B, T, N, F) and positions (B, T, N, 3) (+ standardised positions), processed."""
         features, positions = batch[OBS_NODE_FEATURES], batch[OBS_NODE_POSITIONS]
+        if OBS_NODE_POSITIONS_STANDARDIZED in self.observation_keys:
+            if OBS_NODE_POSITIONS_STANDARDIZED not in batch:
+                raise KeyError(
+                    f"standardized_positions=True needs {OBS_NODE_POSITIONS_STANDARDIZED!r} in the batch: run the "
+                    "policy's preprocessor built with the dataset statistics"
+                )
+            features = torch.cat([features, batch[OBS_NODE_POSITIONS_STANDARDIZED]], dim=-1)
         b, t, n, f = features.shape
         features = features.permute(0, 2, 1, 3).reshape(b, n, t * f)
         coords = positions.permute(0, 2, 1, 3)  # (B, N, T, 3): one coordinate channel per observation step
@@ -198,11 +215,8 @@ class GraphDDPMPolicy(PreTrainedPolicy):
 
     def reset(self):
         """Clear the observation, action and executed-action queues (call on env reset)."""
-        self._queues = {
-            OBS_NODE_FEATURES: deque(maxlen=self.config.n_obs_steps),
-            OBS_NODE_POSITIONS: deque(maxlen=self.config.n_obs_steps),
-            ACTION: deque(maxlen=self.config.n_action_steps),
-        }
+        self._queues = {key: deque(maxlen=self.config.n_obs_steps) for key in self.model.observation_keys}
+        self._queues[ACTION] = deque(maxlen=self.config.n_action_steps)
         self._executed = deque(maxlen=max(self.config.n_obs_steps - 1, 1))
 
     @torch.no_grad()
@@ -262,12 +276,10 @@ class GraphDDPMPolicy(PreTrainedPolicy):
         """
         online = len(self._queues[OBS_NODE_FEATURES]) > 0
         if online:
-            observation = {
-                k: torch.stack(list(self._queues[k]), dim=1) for k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)
-            }
+            observation = {k: torch.stack(list(self._queues[k]), dim=1) for k in self.model.observation_keys}
             known_actions, known = self._executed_window(observation[OBS_NODE_FEATURES])
         else:
-            observation = {k: batch[k] for k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)}
+            observation = {k: batch[k] for k in self.model.observation_keys if k in batch}
             if observation[OBS_NODE_FEATURES].ndim == 3 and self.config.n_obs_steps == 1:
                 observation = {k: v.unsqueeze(1) for k, v in observation.items()}
             known_actions, known = None, None
@@ -284,7 +296,7 @@ class GraphDDPMPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
         """One (B, A) normalised action; a new chunk is generated every ``n_action_steps`` calls."""
-        self._queues = populate_queues(self._queues, {k: batch[k] for k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)})
+        self._queues = populate_queues(self._queues, {k: batch[k] for k in self.model.observation_keys})
         if len(self._queues[ACTION]) == 0:
             self._queues[ACTION].extend(self.predict_action_chunk(batch, noise=noise).transpose(0, 1))
         action = self._queues[ACTION].popleft()

@@ -22,6 +22,7 @@ from lerobot_graphdiff.policies.graph_processors import (
     base_node_indices,
     floor_stats_range,
     isotropic_position_scale,
+    per_node_position_standardization,
 )
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 
@@ -48,13 +49,17 @@ def make_graphddpm_pre_post_processors(
             raise ValueError("GraphDDPM processors need config.graph_topology (build the policy first) or dataset_meta")
         config.graph_topology = read_topology(dataset_meta.root)
     origin_nodes = base_node_indices(config.graph_topology)
-    stats, scale = None, None
+    stats, scale, node_mean, node_std = None, None, None, None
     if dataset_stats is not None:
         missing = [k for k in (*NORMALIZED_KEYS, OBS_NODE_POSITIONS) if k not in dataset_stats]
         if missing:
             raise ValueError(f"the dataset statistics lack {missing}: GraphDDPM cannot normalise them")
         stats = {k: floor_stats_range(dataset_stats[k], config.min_normalization_range) for k in NORMALIZED_KEYS}
         scale = isotropic_position_scale(dataset_stats[OBS_NODE_POSITIONS], origin_nodes)
+        if config.standardized_positions:
+            node_mean, node_std = per_node_position_standardization(
+                dataset_stats[OBS_NODE_POSITIONS], origin_nodes, scale
+            )
 
     features = {**config.input_features, **config.output_features}
     normalized = {k: features[k] for k in NORMALIZED_KEYS if k in features}
@@ -62,7 +67,7 @@ def make_graphddpm_pre_post_processors(
         input_steps=[
             RenameObservationsProcessorStep(rename_map={}),
             AddBatchDimensionProcessorStep(),
-            GraphObservationProcessorStep(origin_nodes=origin_nodes, scale=scale),
+            GraphObservationProcessorStep(origin_nodes=origin_nodes, scale=scale, node_mean=node_mean, node_std=node_std),
             DeviceProcessorStep(device=config.device),
             NormalizerProcessorStep(
                 features=normalized,

@@ -9,7 +9,12 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.graph.features import (
+    ACTION,
+    OBS_NODE_FEATURES,
+    OBS_NODE_POSITIONS,
+    OBS_NODE_POSITIONS_STANDARDIZED,
+)
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 from lerobot_graphdiff.policies.graphddpm.modeling_graphddpm import GraphDDPMPolicy
@@ -199,6 +204,38 @@ def test_select_action_executes_chunks_and_inpaints_consistently(lift_random_dat
     values, known = policy._executed_window(obs[OBS_NODE_FEATURES])
     window = policy.sample(obs, known_actions=values, known=known)
     torch.testing.assert_close(window[:, 0], actions[-1], rtol=1e-5, atol=1e-5)
+
+
+def test_standardized_positions_are_encoder_inputs(lift_random_dataset, make_tiny_policy, training_batch, tmp_path):
+    policy, pre, post = make_tiny_policy(lift_random_dataset, standardized_positions=True)
+    policy.eval()
+    raw = training_batch(lift_random_dataset, policy.config, [0, 15, 29, 50])
+    batch = _processed(pre, raw)
+    standardized = batch[OBS_NODE_POSITIONS_STANDARDIZED]
+    assert standardized.shape == batch[OBS_NODE_POSITIONS].shape
+    robot = torch.as_tensor(policy.config.graph_topology["action_index"]) >= 0
+    assert 0.05 < standardized[:, :, robot].abs().mean() < 3.0  # per-node scale: order one, not ~0.06 units
+    # the network reads them: moving only the standardised cube changes the actions
+    nudged = dict(batch)
+    nudged[OBS_NODE_POSITIONS_STANDARDIZED] = standardized.clone()
+    nudged[OBS_NODE_POSITIONS_STANDARDIZED][..., -1, 0] += 1.0
+    assert (_chunk(policy, nudged) - _chunk(policy, batch)).abs().max() > 1e-4
+    with pytest.raises(KeyError, match="preprocessor"):
+        _chunk(policy, {k: v for k, v in batch.items() if k != OBS_NODE_POSITIONS_STANDARDIZED})
+    # online: the queues carry them; a saved checkpoint's preprocessor makes the same inputs again
+    frame = {k: v[:1, -1] for k, v in raw.items() if k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)}
+    policy.reset()
+    torch.manual_seed(0)
+    online = policy.select_action(_processed(pre, frame))
+    assert len(policy._queues[OBS_NODE_POSITIONS_STANDARDIZED]) == policy.config.n_obs_steps
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    loaded = GraphDDPMPolicy.from_pretrained(tmp_path).eval()
+    pre2, _ = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
+    torch.testing.assert_close(_processed(pre2, raw)[OBS_NODE_POSITIONS_STANDARDIZED], standardized)
+    loaded.reset()
+    torch.manual_seed(0)
+    assert torch.equal(loaded.select_action(_processed(pre2, frame)), online)
 
 
 def test_ema_tracks_the_trained_weights(lift_random_dataset, make_tiny_policy):
