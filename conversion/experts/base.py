@@ -32,6 +32,9 @@ class Operator:
     approach_offset: world (dx, dy) of the hover waypoint relative to the grasp point, i.e. the direction
         the gripper comes from before descending.
     hover_height: height of the hover waypoint above the grasp point (m).
+    hover_jitter: radius (m) of a disk in which the hover point is displaced at random in every episode: the
+        operator hovers roughly above the part and corrects on the way down, so the demos show the descent from
+        off-centre states a policy reaches when its reach is a few centimetres off.
     grasp_height: z offset of the grasp point relative to the grasped part (m).
     yaw_offset: extra gripper yaw at the grasp (rad); experts keep it a symmetry of the grasped part.
     speed: largest translation command (fraction of ``output_max``), i.e. how fast the operator moves.
@@ -44,6 +47,7 @@ class Operator:
     name: str
     approach_offset: tuple[float, float] = (0.0, 0.0)
     hover_height: float = 0.08
+    hover_jitter: float = 0.0
     grasp_height: float = 0.0
     yaw_offset: float = 0.0
     speed: float = 0.6

@@ -15,7 +15,11 @@ from conversion.experts.base import (
     quat_xyzw_yaw,
 )
 
-PROFICIENT = Operator("proficient", approach_offset=(0.0, 0.0), hover_height=0.06, speed=0.7)
+# Proportional approach (gain 0.5): the hand slows down as it nears each waypoint instead of stopping from full
+# speed in one step. The hover point is up to 3 cm off the cube (hover_jitter), corrected on the way down.
+PROFICIENT = Operator(
+    "proficient", approach_offset=(0.0, 0.0), hover_height=0.06, hover_jitter=0.03, speed=0.5, gain=0.5
+)
 # Distinct operators for multi-human style data: they come from different sides, at different speeds,
 # grasp the cube on the other pair of faces (yaw + 90 deg), hold different heights and pause.
 OPERATORS = (
@@ -53,13 +57,17 @@ class LiftExpert(WaypointExpert):
         cube_yaw = quat_xyzw_yaw(obs["cube_quat"])
         grasp_yaw = nearest_equivalent(cube_yaw, self.eef_yaw(0) - op.yaw_offset, np.pi / 2) + op.yaw_offset
         lift_z = {}
+        # np.random: the generator seeds it per attempt, so a demo file stays reproducible.
+        angle, radius = np.random.uniform(0.0, 2 * np.pi), op.hover_jitter * np.sqrt(np.random.uniform())
+        hover_offset = np.array([*op.approach_offset, op.hover_height]) + radius * np.array(
+            [np.cos(angle), np.sin(angle), 0.0]
+        )
 
         def grasp_point(o):
             return np.asarray(o["cube_pos"]) + np.array([0.0, 0.0, op.grasp_height])
 
         def hover(o):
-            offset = np.array([*op.approach_offset, op.hover_height])
-            return [ArmTarget(grasp_point(o) + offset, grasp_yaw, GRIPPER_OPEN)]
+            return [ArmTarget(grasp_point(o) + hover_offset, grasp_yaw, GRIPPER_OPEN)]
 
         def descend(o):
             return [ArmTarget(grasp_point(o), grasp_yaw, GRIPPER_OPEN)]
