@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -207,8 +208,14 @@ def test_select_action_executes_chunks_and_inpaints_consistently(lift_random_dat
 
 
 def test_standardized_positions_are_encoder_inputs(lift_random_dataset, make_tiny_policy, training_batch, tmp_path):
-    policy, pre, post = make_tiny_policy(lift_random_dataset, standardized_positions=True)
-    policy.eval()
+    with pytest.raises(ValueError, match="per-node"):  # this fixture's stats are LeRobot's pooled ones
+        make_tiny_policy(lift_random_dataset, standardized_positions=True)
+    policy, _, _ = make_tiny_policy(lift_random_dataset)  # the network only; processors from per-node stats:
+    policy = GraphDDPMPolicy(dataclasses.replace(policy.config, standardized_positions=True)).eval()
+    positions = torch.stack(list(lift_random_dataset.hf_dataset.with_format("torch")[OBS_NODE_POSITIONS]))
+    stats = dict(lift_random_dataset.meta.stats)
+    stats[OBS_NODE_POSITIONS] = {"mean": positions.mean(0).numpy(), "std": positions.std(0).numpy()}
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=stats)
     raw = training_batch(lift_random_dataset, policy.config, [0, 15, 29, 50])
     batch = _processed(pre, raw)
     standardized = batch[OBS_NODE_POSITIONS_STANDARDIZED]
@@ -230,6 +237,7 @@ def test_standardized_positions_are_encoder_inputs(lift_random_dataset, make_tin
     assert len(policy._queues[OBS_NODE_POSITIONS_STANDARDIZED]) == policy.config.n_obs_steps
     policy.save_pretrained(tmp_path)
     pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
     loaded = GraphDDPMPolicy.from_pretrained(tmp_path).eval()
     pre2, _ = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
     torch.testing.assert_close(_processed(pre2, raw)[OBS_NODE_POSITIONS_STANDARDIZED], standardized)
