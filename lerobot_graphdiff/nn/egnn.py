@@ -64,10 +64,10 @@ class EGCL(nn.Module):
     relative vectors are divided by (distance + 1), so coinciding nodes give finite values and gradients.
 
     ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``distance_rbf`` > 0 adds a
-    Gaussian radial-basis expansion of each distance (``rbf_max_distance`` in coordinate units) to the squared distance the reference EGNN uses: a few centimetres of difference in a
-    0.1-1 m distance is a tiny change of one input, which the message MLP learns to resolve far more slowly
-    than a shift across basis functions (measured: a Lift policy with squared distances only did not react
-    to the cube's position).
+    Gaussian radial-basis expansion of each distance (``rbf_max_distance`` in coordinate units) to the squared
+    distance the reference EGNN uses: a few centimetres of difference in a 0.1-1 m distance is a tiny change of
+    one input, which the message MLP learns to resolve far more slowly than a shift across basis functions
+    (measured: a Lift policy with squared distances only did not react to the cube's position).
 
     ``edge_directions`` adds the relative vectors x_i - x_j themselves (in the coordinates' frame) to the message
     inputs. The coordinate update stays E(n)-equivariant, but the messages, hence h, are then invariant to

@@ -32,6 +32,16 @@ def base_node_indices(topology: dict) -> list[int]:
     return indices
 
 
+def _position_mean_std(position_stats: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 3) mean and std of the node positions: K = 1 for LeRobot's pooled stats, N for per-node stats."""
+    try:
+        mean = np.asarray(position_stats["mean"], dtype=np.float64).reshape(-1, 3)
+        std = np.asarray(position_stats["std"], dtype=np.float64).reshape(-1, 3)
+    except KeyError as err:
+        raise ValueError(f"{OBS_NODE_POSITIONS} statistics lack {err}: recompute the dataset stats") from None
+    return mean, std
+
+
 def isotropic_position_scale(position_stats: dict, origin_nodes: list[int]) -> float:
     """One length scale for node positions from the dataset statistics.
 
@@ -39,11 +49,7 @@ def isotropic_position_scale(position_stats: dict, origin_nodes: list[int]) -> f
     distance of a node from the dataset's mean node position, sqrt(trace(var)). Per-node (N, 3) statistics
     give the RMS distance from the origin nodes, ||mean_n - mean_o||^2 + trace(var_n) averaged over nodes.
     """
-    try:
-        mean = np.asarray(position_stats["mean"], dtype=np.float64).reshape(-1, 3)
-        std = np.asarray(position_stats["std"], dtype=np.float64).reshape(-1, 3)
-    except KeyError as err:
-        raise ValueError(f"{OBS_NODE_POSITIONS} statistics lack {err}: recompute the dataset stats") from None
+    mean, std = _position_mean_std(position_stats)
     if len(mean) == 1:
         squared = (std**2).sum(axis=1)
     else:
@@ -63,8 +69,7 @@ def per_node_position_standardization(
     The origin is the mean of the origin nodes' mean positions (the robot bases do not move), so standardised
     positions stay invariant to a translation of the whole scene.
     """
-    mean = np.asarray(position_stats.get("mean", []), dtype=np.float64).reshape(-1, 3)
-    std = np.asarray(position_stats.get("std", []), dtype=np.float64).reshape(-1, 3)
+    mean, std = _position_mean_std(position_stats)
     if len(mean) <= 1 or mean.shape != std.shape:
         raise ValueError(
             f"standardized node positions need per-node (N, 3) mean and std of {OBS_NODE_POSITIONS}, got shape "
@@ -89,6 +94,14 @@ class GraphObservationProcessorStep(ObservationProcessorStep):
     node_mean: list | None = None
     node_std: list | None = None
 
+    def __post_init__(self):
+        # Tensors once, not from the JSON-friendly lists on every call (this runs on every env step and batch).
+        self._standardization = None
+        if self.node_mean is not None:
+            self._standardization = tuple(
+                torch.as_tensor(values, dtype=torch.float32) for values in (self.node_mean, self.node_std)
+            )
+
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         for key in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS):
             value = observation.get(key)
@@ -105,15 +118,18 @@ class GraphObservationProcessorStep(ObservationProcessorStep):
         origin = positions[..., self.origin_nodes, :].mean(dim=-2, keepdim=True)
         processed = (positions - origin) / self.scale
         observation[OBS_NODE_POSITIONS] = processed
-        if self.node_mean is not None:
-            mean = torch.as_tensor(self.node_mean, dtype=processed.dtype, device=processed.device)
-            std = torch.as_tensor(self.node_std, dtype=processed.dtype, device=processed.device)
+        if self._standardization is not None:
+            mean, std = (t.to(processed) for t in self._standardization)
             observation[OBS_NODE_POSITIONS_STANDARDIZED] = (processed - mean) / std
         return observation
 
     def get_config(self) -> dict[str, Any]:
-        return {"origin_nodes": list(self.origin_nodes), "scale": self.scale, "node_mean": self.node_mean,
-                "node_std": self.node_std}
+        return {
+            "origin_nodes": list(self.origin_nodes),
+            "scale": self.scale,
+            "node_mean": self.node_mean,
+            "node_std": self.node_std,
+        }
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

@@ -67,7 +67,9 @@ def make_graphddpm_pre_post_processors(
         input_steps=[
             RenameObservationsProcessorStep(rename_map={}),
             AddBatchDimensionProcessorStep(),
-            GraphObservationProcessorStep(origin_nodes=origin_nodes, scale=scale, node_mean=node_mean, node_std=node_std),
+            GraphObservationProcessorStep(
+                origin_nodes=origin_nodes, scale=scale, node_mean=node_mean, node_std=node_std
+            ),
             DeviceProcessorStep(device=config.device),
             NormalizerProcessorStep(
                 features=normalized,
