@@ -128,8 +128,7 @@ class EGCL(nn.Module):
             raise ValueError(
                 f"EGCL built for {self.num_coord_channels} coordinate channels, got x of shape {tuple(x.shape)}"
             )
-        source, target = graph.source, graph.target
-        relative = x[:, target] - x[:, source]  # (B, E, C, 3): x_i - x_j
+        relative = graph.relative(x)  # (B, E, C, 3): x_i - x_j
         squared_distance = relative.pow(2).sum(-1)  # (B, E, C)
         # Only the RBF and the coordinate update need the distance itself (the denoiser's layers use neither).
         distance = torch.sqrt(squared_distance + self.eps) if self.distance_rbf or self.update_coords else None
@@ -138,8 +137,8 @@ class EGCL(nn.Module):
             rbf = gaussian_rbf(distance, self.distance_rbf, self.rbf_max_distance)
             geometry = torch.cat([squared_distance, rbf], dim=-1)
         pre = (
-            self.message_target(h)[:, target]
-            + self.message_source(h)[:, source]
+            graph.at_targets(self.message_target(h))
+            + graph.at_sources(self.message_source(h))
             + self.message_distance(geometry)
             + self.message_edge(edge_attr)
         )

@@ -45,3 +45,23 @@ def test_same_losses_as_lerobot_train(lift_dataset, tmp_path, tiny_graphddpm_fla
     assert "Cached" in cached_log and "dataset items in memory" in cached_log
     assert len(cached) == len(plain) == 4
     assert cached == plain  # same seed, same items in the same order: identical training
+
+
+def test_resume_restores_the_fused_optimizer(lift_dataset, tmp_path, tiny_graphddpm_flags):
+    """A checkpoint's train config names the plugin's ``adamw_fused`` optimizer; --resume parses it, reloads the
+    optimizer state and carries on from step 4."""
+    out = tmp_path / "run"
+    _run("graphdiff-train", lift_dataset, out, tiny_graphddpm_flags)
+    train_config = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    assert '"type": "adamw_fused"' in train_config.read_text()
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    result = subprocess.run(
+        [str(Path(sys.executable).with_name("graphdiff-train")), f"--config_path={train_config}", "--resume=true",
+         "--steps=6", "--save_freq=6"],
+        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log[-4000:]
+    steps = [int(x) for x in re.findall(r"step:(\d+) .*?loss:", log)]
+    assert steps == [5, 6], log[-2000:]
+    assert (out / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").is_file()

@@ -5,10 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
-from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
+from lerobot.optim import DiffuserSchedulerConfig
 
 from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
 from lerobot_graphdiff.nn.egnn import MessageGeometry
+from lerobot_graphdiff.training.optim import FusedAdamWConfig
 
 NOISE_SCHEDULERS = ("DDPM", "DDIM")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
@@ -53,6 +54,8 @@ class GraphDDPMConfig(PreTrainedConfig):
             The EGNN coordinates keep the geometry; these inputs make a few centimetres of cube displacement a
             change of ~1 instead of ~0.06, which the network otherwise learns to use far too slowly (measured:
             without them the first chunk's reach hardly depends on where the cube is).
+        film_layer_norm: the noise predictor layer-normalises each node's features (no affine) before every FiLM
+            modulation (adaLN, as DiT), so the observation and the diffusion step set the features' statistics.
         noise_scheduler_type: "DDPM" or "DDIM" (diffusers). num_train_timesteps: K.
         num_inference_steps: reverse steps at inference (None: K).
         beta_schedule / beta_start / beta_end, prediction_type, clip_sample / clip_sample_range: as diffusers.
@@ -90,6 +93,7 @@ class GraphDDPMConfig(PreTrainedConfig):
     edge_directions: bool = True
     direction_scales: tuple[float, ...] = ()
     standardized_positions: bool = False
+    film_layer_norm: bool = False
 
     # Diffusion.
     noise_scheduler_type: str = "DDPM"
@@ -190,8 +194,8 @@ class GraphDDPMConfig(PreTrainedConfig):
     def num_nodes(self) -> int:
         return len(self.graph_topology["node_names"])
 
-    def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(
+    def get_optimizer_preset(self) -> FusedAdamWConfig:
+        return FusedAdamWConfig(
             lr=self.optimizer_lr,
             betas=self.optimizer_betas,
             eps=self.optimizer_eps,
