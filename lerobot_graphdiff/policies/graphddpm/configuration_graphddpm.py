@@ -54,8 +54,6 @@ class GraphDDPMConfig(PreTrainedConfig):
             The EGNN coordinates keep the geometry; these inputs make a few centimetres of cube displacement a
             change of ~1 instead of ~0.06, which the network otherwise learns to use far too slowly (measured:
             without them the first chunk's reach hardly depends on where the cube is).
-        film_layer_norm: the noise predictor layer-normalises each node's features (no affine) before every FiLM
-            modulation (adaLN, as DiT), so the observation and the diffusion step set the features' statistics.
         noise_scheduler_type: "DDPM" or "DDIM" (diffusers). num_train_timesteps: K.
         num_inference_steps: reverse steps at inference (None: K).
         beta_schedule / beta_start / beta_end, prediction_type, clip_sample / clip_sample_range: as diffusers.
@@ -93,7 +91,6 @@ class GraphDDPMConfig(PreTrainedConfig):
     edge_directions: bool = True
     direction_scales: tuple[float, ...] = ()
     standardized_positions: bool = False
-    film_layer_norm: bool = False
 
     # Diffusion.
     noise_scheduler_type: str = "DDPM"
