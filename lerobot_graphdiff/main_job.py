@@ -50,8 +50,8 @@ class JobSize:
 
 # configs/graphddpm_lift.json (hidden 128) trains at ~0.09-0.11 s per step on 2 cores with cached items. Measured on
 # Lift (these demos, 50 episodes): 76 % after 10000 steps, 90 % after 14000, 98 % after 20000. 20000 steps take
-# ~35 minutes, the demos, the conversion with its replay check and the eval ~12 more: over the 30 minutes a
-# first run should take, but the shorter runs do not solve the task.
+# ~35 minutes and the whole job ~43: over the 30 minutes a first run should take, but shorter runs do not solve
+# the task.
 FULL = JobSize(
     num_demos=200,
     train_steps=20000,
