@@ -34,28 +34,28 @@ class GraphStructure:
             raise ValueError(f"edge_index refers to node {int(self.edge_index.max())} of a {self.num_nodes}-node graph")
         self.source, self.target = self.edge_index[0], self.edge_index[1]
         nodes = torch.arange(self.num_nodes, device=self.edge_index.device)
-        self.source_incidence = (self.source.unsqueeze(1) == nodes).float()  # (E, N): edge e starts at node n
-        self.target_incidence = (self.target.unsqueeze(1) == nodes).float()  # (E, N): edge e ends at node n
-        self._relative_incidence = self.target_incidence - self.source_incidence
-        self._incoming = self.target_incidence.T.contiguous()  # (N, E)
+        self._source_incidence = (self.source.unsqueeze(1) == nodes).float()  # (E, N): edge e starts at node n
+        self._target_incidence = (self.target.unsqueeze(1) == nodes).float()  # (E, N): edge e ends at node n
+        self._relative_incidence = self._target_incidence - self._source_incidence
+        self._incoming = self._target_incidence.T.contiguous()  # (N, E)
         if self.node_mask is None:
             self.edge_mask = None  # every edge active
-            degree = self.target_incidence.sum(0)
+            degree = self._target_incidence.sum(0)
             self.inv_degree = (1.0 / degree.clamp(min=1.0)).view(1, -1, 1)  # (1, N, 1)
         else:
             mask = self.node_mask.bool()
             edge_mask = (mask[:, self.source] & mask[:, self.target]).float()  # (B, E)
-            degree = edge_mask @ self.target_incidence  # (B, N)
+            degree = edge_mask @ self._target_incidence  # (B, N)
             self.edge_mask = edge_mask.unsqueeze(-1)  # (B, E, 1)
             self.inv_degree = (1.0 / degree.clamp(min=1.0)).unsqueeze(-1)  # (B, N, 1)
 
     def at_sources(self, node_values: Tensor) -> Tensor:
         """Each edge's source value: (B, N, ...) -> (B, E, ...), i.e. ``node_values[:, source]``."""
-        return _incidence_product(self.source_incidence, node_values)
+        return _incidence_product(self._source_incidence, node_values)
 
     def at_targets(self, node_values: Tensor) -> Tensor:
         """Each edge's target value: (B, N, ...) -> (B, E, ...), i.e. ``node_values[:, target]``."""
-        return _incidence_product(self.target_incidence, node_values)
+        return _incidence_product(self._target_incidence, node_values)
 
     def relative(self, node_values: Tensor) -> Tensor:
         """Target minus source value per edge (x_i - x_j for the message j -> i): (B, N, ...) -> (B, E, ...)."""

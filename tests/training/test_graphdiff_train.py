@@ -25,15 +25,24 @@ ARGS = [
 pytestmark = pytest.mark.slow
 
 
-def _run(script: str, dataset, output_dir: Path, flags: list[str]) -> tuple[str, list[float]]:
+def _train(script: str, args: list[str]) -> str:
+    """Run a train CLI of the venv offline; its log (the run must succeed)."""
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
     result = subprocess.run(
-        [str(Path(sys.executable).with_name(script)), *ARGS, *flags, f"--dataset.repo_id={dataset.repo_id}",
-         f"--dataset.root={dataset.root}", f"--output_dir={output_dir}"],
+        [str(Path(sys.executable).with_name(script)), *args],
         cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     log = result.stdout + result.stderr
     assert result.returncode == 0, log[-4000:]
+    return log
+
+
+def _run(script: str, dataset, output_dir: Path, flags: list[str]) -> tuple[str, list[float]]:
+    log = _train(
+        script,
+        [*ARGS, *flags, f"--dataset.repo_id={dataset.repo_id}", f"--dataset.root={dataset.root}",
+         f"--output_dir={output_dir}"],
+    )  # fmt: skip
     checkpoint = output_dir / "checkpoints" / "000004" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file() and (checkpoint / "policy_preprocessor.json").is_file()
     return log, [float(x) for x in re.findall(r"step:\d+ .*?loss:([0-9.]+)", log)]
@@ -54,14 +63,7 @@ def test_resume_restores_the_fused_optimizer(lift_dataset, tmp_path, tiny_graphd
     _run("graphdiff-train", lift_dataset, out, tiny_graphddpm_flags)
     train_config = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     assert '"type": "adamw_fused"' in train_config.read_text()
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
-    result = subprocess.run(
-        [str(Path(sys.executable).with_name("graphdiff-train")), f"--config_path={train_config}", "--resume=true",
-         "--steps=6", "--save_freq=6"],
-        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
-    log = result.stdout + result.stderr
-    assert result.returncode == 0, log[-4000:]
+    log = _train("graphdiff-train", [f"--config_path={train_config}", "--resume=true", "--steps=6", "--save_freq=6"])
     steps = [int(x) for x in re.findall(r"step:(\d+) .*?loss:", log)]
     assert steps == [5, 6], log[-2000:]
     assert (out / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").is_file()
