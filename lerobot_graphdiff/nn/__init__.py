@@ -6,13 +6,15 @@ Every module works on batched dense node tensors ``(B, N, ·)`` over one fixed t
 
 from lerobot_graphdiff.nn.egnn import EGCL, GlobalContext, MessageGeometry, egcl_stack, gaussian_rbf
 from lerobot_graphdiff.nn.embeddings import DiffusionStepEncoder, sinusoidal_embedding
-from lerobot_graphdiff.nn.encoder import FiLM, GraphEncoder, GraphEncoding, apply_film
+from lerobot_graphdiff.nn.encoder import GraphEncoder, GraphEncoding
+from lerobot_graphdiff.nn.film import FiLM, FiLMGenerator, apply_film
 from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
 
 __all__ = [
     "EGCL",
     "DiffusionStepEncoder",
     "FiLM",
+    "FiLMGenerator",
     "GlobalContext",
     "GraphEncoder",
     "GraphEncoding",

@@ -36,7 +36,7 @@ class MessageGeometry:
 
     distance_rbf: int = 0
     rbf_max_distance: float = 3.0
-    edge_directions: bool = False
+    edge_directions: bool = True
     direction_scales: tuple[float, ...] = ()
 
     def __post_init__(self):

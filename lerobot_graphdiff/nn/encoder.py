@@ -1,5 +1,5 @@
-"""Graph encoder with a FiLM generator: observation graph -> per-node embeddings, a graph embedding, and one
-(scale, bias) pair per layer of a downstream network, for every graph of the batch separately."""
+"""Graph encoder: observation graph -> per-node embeddings, updated coordinates and a graph embedding
+(the input of a :class:`~lerobot_graphdiff.nn.film.FiLMGenerator`)."""
 
 from __future__ import annotations
 
@@ -21,24 +21,8 @@ class GraphEncoding:
     graph: Tensor
 
 
-@dataclass
-class FiLM:
-    """Per-graph FiLM parameters for L layers: ``scale`` and ``bias`` of shape (B, L, D)."""
-
-    scale: Tensor
-    bias: Tensor
-
-    def layer(self, index: int) -> tuple[Tensor, Tensor]:
-        return self.scale[:, index], self.bias[:, index]
-
-
-def apply_film(h: Tensor, scale: Tensor, bias: Tensor) -> Tensor:
-    """Modulate node features h (B, N, D) by one graph's (B, D) scale and bias: h * (1 + scale) + bias."""
-    return h * (1.0 + scale.unsqueeze(1)) + bias.unsqueeze(1)
-
-
 class GraphEncoder(nn.Module):
-    """Node-id embedding + node features -> ``num_layers`` EGCL rounds -> masked mean pool -> FiLM generator.
+    """Node-id embedding + node features -> ``num_layers`` EGCL rounds -> masked mean pool.
 
     Args:
         feature_dim: width of the per-node input features.
@@ -47,9 +31,6 @@ class GraphEncoder(nn.Module):
         num_node_ids / node_id_dim: size of the node-id embedding table and of one embedding.
         num_edge_types / edge_dim: size of the edge-type embedding table and of one embedding.
         num_coord_channels: C, coordinate channels per node.
-        film_layers: number of (scale, bias) pairs :meth:`film` generates (0: no FiLM generator).
-        film_condition_dim: width of an extra conditioning vector concatenated to the graph embedding
-            before the FiLM generator (e.g. a diffusion-step embedding); 0 for none.
         update_coords: whether the EGCL rounds update the coordinates.
         geometry: what every EGCL's messages see (:class:`MessageGeometry`).
     """
@@ -64,14 +45,11 @@ class GraphEncoder(nn.Module):
         num_edge_types: int,
         edge_dim: int,
         num_coord_channels: int = 1,
-        film_layers: int = 0,
-        film_condition_dim: int = 0,
         update_coords: bool = True,
         geometry: MessageGeometry = MessageGeometry(),
     ):
         super().__init__()
         self.hidden_dim = hidden_dim
-        self.film_layers = film_layers
         self.node_id_embedding = nn.Embedding(num_node_ids, node_id_dim)
         self.edge_type_embedding = nn.Embedding(num_edge_types, edge_dim)
         self.input_mlp = nn.Sequential(
@@ -85,10 +63,6 @@ class GraphEncoder(nn.Module):
             update_coords,
             geometry=geometry,
         )
-        if film_layers:
-            self.film_generator = nn.Sequential(
-                nn.SiLU(), nn.Linear(hidden_dim + film_condition_dim, 2 * film_layers * hidden_dim)
-            )
 
     def forward(
         self, features: Tensor, coords: Tensor, node_ids: Tensor, edge_type: Tensor, graph: GraphStructure
@@ -101,11 +75,3 @@ class GraphEncoder(nn.Module):
         for layer in self.layers:
             h, coords = layer(h, coords, edge_attr, graph)
         return GraphEncoding(nodes=h, coords=coords, graph=masked_mean_pool(h, graph.node_mask))
-
-    def film(self, graph_embedding: Tensor, condition: Tensor | None = None) -> FiLM:
-        """FiLM parameters (B, L, D) from each graph's own embedding (and optional (B, ·) condition)."""
-        if not self.film_layers:
-            raise RuntimeError("this GraphEncoder was built with film_layers=0")
-        inputs = graph_embedding if condition is None else torch.cat([graph_embedding, condition], dim=-1)
-        params = self.film_generator(inputs).view(inputs.shape[0], self.film_layers, 2, self.hidden_dim)
-        return FiLM(scale=params[:, :, 0], bias=params[:, :, 1])

@@ -1,4 +1,4 @@
-"""Processor steps for graph observations, shared by the project's graph policies.
+"""Processor steps and pipelines for graph observations, shared by the project's graph policies.
 
 Node positions are EGNN coordinates: they must stay geometric. :class:`GraphObservationProcessorStep`
 removes the translation (per frame, the mean position of a set of origin nodes, by default the robots'
@@ -14,9 +14,25 @@ from typing import Any
 import numpy as np
 import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
-from lerobot.processor import ObservationProcessorStep
+from lerobot.processor import (
+    AddBatchDimensionProcessorStep,
+    DeviceProcessorStep,
+    NormalizerProcessorStep,
+    ObservationProcessorStep,
+    PolicyAction,
+    PolicyProcessorPipeline,
+    RenameObservationsProcessorStep,
+    UnnormalizerProcessorStep,
+)
+from lerobot.processor.factory import make_policy_processor_pipelines
+from lerobot.utils.constants import ACTION
 
-from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS, OBS_NODE_POSITIONS_STANDARDIZED
+from lerobot_graphdiff.graph.features import (
+    OBS_NODE_FEATURES,
+    OBS_NODE_POSITIONS,
+    OBS_NODE_POSITIONS_STANDARDIZED,
+    read_topology,
+)
 
 # Nodes that hardly move (a robot base) would be divided by ~0 when standardised: floor their std (metres).
 POSITION_STD_FLOOR = 0.01
@@ -148,3 +164,68 @@ def floor_stats_range(stats: dict, min_range: float) -> dict:
     if "std" in stats:
         out["std"] = np.maximum(np.asarray(stats["std"], dtype=np.float64), min_range / 2).astype(np.float32)
     return out
+
+
+# The keys LeRobot's normaliser handles for the graph policies; node positions are handled geometrically instead.
+NORMALIZED_KEYS = (OBS_NODE_FEATURES, ACTION)
+
+
+def make_graph_pre_post_processors(
+    config,
+    dataset_stats: dict[str, dict[str, Any]] | None = None,
+    dataset_meta=None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    """A graph policy's pipelines: rename -> batch -> graph positions -> device -> normalise (node features,
+    action); unnormalise (action) -> cpu.
+
+    ``config`` is a :class:`~lerobot_graphdiff.policies.graph_config.GraphPolicyConfig`; without its topology it is
+    read from ``dataset_meta``. Without ``dataset_stats`` the pipelines can be built (e.g. to load saved state) but
+    normalisation and position scaling are missing; with stats, every normalised key must have them (no silent
+    skipping).
+    """
+    if config.graph_topology is None:
+        if dataset_meta is None:
+            raise ValueError(
+                f"{config.type} processors need config.graph_topology (build the policy first) or dataset_meta"
+            )
+        config.graph_topology = read_topology(dataset_meta.root)
+    origin_nodes = base_node_indices(config.graph_topology)
+    stats, scale, node_mean, node_std = None, None, None, None
+    if dataset_stats is not None:
+        missing = [k for k in (*NORMALIZED_KEYS, OBS_NODE_POSITIONS) if k not in dataset_stats]
+        if missing:
+            raise ValueError(f"the dataset statistics lack {missing}: {config.type} cannot normalise them")
+        stats = {k: floor_stats_range(dataset_stats[k], config.min_normalization_range) for k in NORMALIZED_KEYS}
+        scale = isotropic_position_scale(dataset_stats[OBS_NODE_POSITIONS], origin_nodes)
+        if config.standardized_positions:
+            node_mean, node_std = per_node_position_standardization(
+                dataset_stats[OBS_NODE_POSITIONS], origin_nodes, scale
+            )
+
+    features = {**config.input_features, **config.output_features}
+    normalized = {k: features[k] for k in NORMALIZED_KEYS if k in features}
+    return make_policy_processor_pipelines(
+        input_steps=[
+            RenameObservationsProcessorStep(rename_map={}),
+            AddBatchDimensionProcessorStep(),
+            GraphObservationProcessorStep(
+                origin_nodes=origin_nodes, scale=scale, node_mean=node_mean, node_std=node_std
+            ),
+            DeviceProcessorStep(device=config.device),
+            NormalizerProcessorStep(
+                features=normalized,
+                norm_map=config.normalization_mapping,
+                stats=stats,
+                normalize_observation_keys={OBS_NODE_FEATURES},
+            ),
+        ],
+        output_steps=[
+            UnnormalizerProcessorStep(
+                features={ACTION: config.output_features[ACTION]}, norm_map=config.normalization_mapping, stats=stats
+            ),
+            DeviceProcessorStep(device="cpu"),
+        ],
+    )

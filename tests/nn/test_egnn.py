@@ -26,7 +26,7 @@ def _inputs(task: str, batch: int = 3, channels: int = 2, dim: int = 32, seed: i
     h = torch.randn(batch, spec.num_nodes, dim, generator=g, dtype=torch.float64)
     x = torch.randn(batch, spec.num_nodes, channels, 3, generator=g, dtype=torch.float64)
     edge_attr = torch.randn(graph.edge_index.shape[1], 8, generator=g, dtype=torch.float64)
-    geometry = MessageGeometry(distance_rbf=8)
+    geometry = MessageGeometry(distance_rbf=8, edge_directions=False)  # distances only: the E(3)-invariant messages
     layer = EGCL(dim, 8, num_coord_channels=channels, update_coords=True, geometry=geometry).double()
     # The gain-0.001 init makes coordinate updates tiny; scale them up so the test can see a wrong transform.
     with torch.no_grad():
@@ -117,10 +117,9 @@ def test_edge_directions_keep_translation_invariance_and_tell_mirror_images_apar
     and stay invariant (h) / equivariant (x) to translations."""
     _, h, x, edge_attr, graph = _inputs("Lift")
     torch.manual_seed(0)
-    plain = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2]).double()
-    directed = EGCL(
-        h.shape[-1], 8, num_coord_channels=x.shape[-2], update_coords=True, geometry=MessageGeometry(edge_directions=True)
-    ).double()
+    plain = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2], geometry=MessageGeometry(edge_directions=False))
+    plain = plain.double()
+    directed = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2], update_coords=True).double()  # default geometry
     mirror = torch.diag(torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64))
     torch.testing.assert_close(plain(h, x @ mirror, edge_attr, graph)[0], plain(h, x, edge_attr, graph)[0])
     h_out, x_out = directed(h, x, edge_attr, graph)
@@ -149,4 +148,4 @@ def test_direction_scales_resolve_centimetre_offsets_and_keep_translation_invari
     h_out, _ = layer(h, x, edge_attr, graph)
     torch.testing.assert_close(layer(h, x + 0.7, edge_attr, graph)[0], h_out, rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match="needs edge_directions"):
-        MessageGeometry(direction_scales=(10.0,))
+        MessageGeometry(edge_directions=False, direction_scales=(10.0,))

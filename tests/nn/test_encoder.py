@@ -1,10 +1,12 @@
 """Graph encoder, FiLM and diffusion-step embedding."""
 
+import pytest
 import torch
 
 from lerobot_graphdiff.graph.spec import EdgeType, get_task_spec
 from lerobot_graphdiff.nn import (
     DiffusionStepEncoder,
+    FiLMGenerator,
     GraphEncoder,
     GraphStructure,
     MessageGeometry,
@@ -15,7 +17,7 @@ from lerobot_graphdiff.nn import (
 torch.set_num_threads(2)
 
 
-def _encoder(spec, film_layers=3, condition=0):
+def _encoder(spec):
     torch.manual_seed(0)
     return GraphEncoder(
         feature_dim=7,
@@ -27,8 +29,6 @@ def _encoder(spec, film_layers=3, condition=0):
         geometry=MessageGeometry(distance_rbf=8),
         edge_dim=8,
         num_coord_channels=2,
-        film_layers=film_layers,
-        film_condition_dim=condition,
     )
 
 
@@ -43,16 +43,17 @@ def _batch(spec, batch=4, seed=0):
 def test_film_parameters_are_per_graph():
     """Changing graph b's observation changes only graph b's FiLM parameters (the reference mixed them)."""
     spec = get_task_spec("Lift")
-    enc = _encoder(spec, condition=16)
+    enc = _encoder(spec)
+    film = FiLMGenerator(graph_dim=32, hidden_dim=32, num_layers=3, condition_dim=16)
     graph = GraphStructure(torch.as_tensor(spec.edge_index), spec.num_nodes)
     ids, types = torch.arange(spec.num_nodes), torch.as_tensor(spec.edge_types)
     features, coords = _batch(spec)
     condition = torch.randn(4, 16)
-    film_a = enc.film(enc(features, coords, ids, types, graph).graph, condition)
+    film_a = film(enc(features, coords, ids, types, graph).graph, condition)
     features2, coords2 = features.clone(), coords.clone()
     features2[2] += 1.0
     coords2[2] *= 3.0
-    film_b = enc.film(enc(features2, coords2, ids, types, graph).graph, condition)
+    film_b = film(enc(features2, coords2, ids, types, graph).graph, condition)
     assert film_a.scale.shape == (4, 3, 32) and film_a.bias.shape == (4, 3, 32)
     others = [0, 1, 3]
     torch.testing.assert_close(film_a.scale[others], film_b.scale[others])
@@ -60,6 +61,15 @@ def test_film_parameters_are_per_graph():
     assert (film_a.scale[2] - film_b.scale[2]).abs().max() > 1e-4
     # each layer gets its own parameters
     assert (film_a.scale[:, 0] - film_a.scale[:, 1]).abs().max() > 1e-4
+    with pytest.raises(ValueError, match="condition_dim=16"):
+        film(film_a.scale[:, 0])
+
+
+def test_shared_defaults_equal_the_policies_defaults():
+    """The nn defaults are what the policies use: direction-aware messages, no RBF, no direction scales."""
+    from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
+
+    assert GraphDDPMConfig().message_geometry() == MessageGeometry()
 
 
 def test_apply_film_modulates_each_graph_with_its_own_parameters():

@@ -273,11 +273,11 @@ def test_transport_graph_and_action_write_back(tiny_settings):
     policy = GraphDDPMPolicy(config).eval()
     net = policy.model
     actions = torch.randn(3, config.horizon, spec.action_dim)
-    nodes = net.actions_to_nodes(actions)
+    nodes = net.topology.actions_to_nodes(actions)
     assert nodes.shape == (3, n, config.horizon) and (nodes[:, 18:] == 0).all()  # 3 object nodes
-    torch.testing.assert_close(net.nodes_to_actions(nodes), actions)
+    torch.testing.assert_close(net.topology.nodes_to_actions(nodes), actions)
     nodes[:, 7] += 1.0  # robot0 finger1 only: the gripper entry moves by the fingers' mean
-    torch.testing.assert_close(net.nodes_to_actions(nodes)[..., 7], actions[..., 7] + 0.5)
+    torch.testing.assert_close(net.topology.nodes_to_actions(nodes)[..., 7], actions[..., 7] + 0.5)
     obs = {OBS_NODE_FEATURES: torch.randn(2, 2, n, 7), OBS_NODE_POSITIONS: torch.randn(2, 2, n, 3)}
     torch.manual_seed(0)
     chunk = policy.predict_action_chunk(obs)
