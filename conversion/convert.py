@@ -1,7 +1,9 @@
 """``graphdiff-convert``: robomimic hdf5 -> LeRobotDataset v3 with joint-velocity actions and graph columns.
 
 The dataset is written into a temporary directory beside the output and moved into place only once it is
-complete, so an error or Ctrl-C never leaves a partial dataset behind.
+complete, so an error or Ctrl-C never leaves a partial dataset behind (nor harms the one ``--overwrite`` replaces).
+Every statistic in ``meta/stats.json`` comes from the train split (``mask/train``) when the file has one: the
+validation demos that ``graphdiff-metrics`` scores must not leak into the normalisation.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from conversion.replay import EpisodeArrays, StateReplayer
+from conversion.robomimic_layout import MASK_GROUP, TRAIN_MASK
 from conversion.robomimic_reader import RobomimicFile, RobomimicFormatError
 from lerobot_graphdiff.graph.features import (
     ACTION,
@@ -50,6 +53,8 @@ class ConversionReport:
     seconds: float = 0.0
     loop_seconds: float = 0.0  # the per-demo loop only: reading, state replay, writing (no sim start-up)
     clipped_fraction: float = 0.0
+    stats_from: str = ""  # which episodes meta/stats.json was computed from (see _stats_episodes)
+    stats_episodes: list[int] = field(default_factory=list)
     verify: dict | None = None
 
     @property
@@ -117,11 +122,23 @@ def _staging_directory(output: Path):
     staging = Path(tempfile.mkdtemp(prefix=f".{output.name}.partial-", dir=output.parent))
     try:
         yield staging / "dataset"
-        if output.exists():
-            shutil.rmtree(output)
-        (staging / "dataset").rename(output)
+        _swap_in(staging / "dataset", output, set_aside=staging / "previous")
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def _swap_in(new: Path, output: Path, set_aside: Path) -> None:
+    """Rename ``new`` to ``output``. An existing ``output`` is first renamed to ``set_aside`` (the caller deletes
+    it) and renamed back if the swap fails or is interrupted, so it is never lost half-deleted."""
+    if not output.exists():
+        new.rename(output)
+        return
+    output.rename(set_aside)
+    try:
+        new.rename(output)
+    except BaseException:
+        set_aside.rename(output)
+        raise
 
 
 GRAPH_COLUMNS = (OBS_NODE_POSITIONS, OBS_NODE_FEATURES)
@@ -136,20 +153,61 @@ class _WrittenEpisodes:
     graph_columns: dict[str, list[np.ndarray]] = field(default_factory=lambda: {k: [] for k in GRAPH_COLUMNS})
 
 
-def _write_per_node_stats(root: Path, graph_columns: dict[str, list[np.ndarray]]) -> None:
-    """Replace LeRobot's stats of the (N, C) graph columns, pooled over nodes, by per-node (N, C) stats.
+def _stats_episodes(episodes: list[dict], masks: dict[str, list[str]]) -> tuple[list[int], str]:
+    """The episodes the normalisation stats are computed from, and a note saying why those.
 
-    Pooled stats give one range to every joint angle, the finger positions and the objects' zero entries;
-    per-node stats let the normalizer scale each node's channels by their own range.
+    With a ``mask/train`` in the source file: the converted episodes in it. Without one, or when no converted
+    episode is in it (``--filter-key valid``), every converted episode.
+    """
+    everything = [e["episode_index"] for e in episodes]
+    if TRAIN_MASK not in masks:
+        return everything, f"all episodes (the source has no {MASK_GROUP}/{TRAIN_MASK})"
+    train = [e["episode_index"] for e in episodes if TRAIN_MASK in e["masks"]]
+    if not train:
+        logger.warning("no converted demo is in %s/%s: stats from all episodes", MASK_GROUP, TRAIN_MASK)
+        return everything, f"all episodes (none is in {MASK_GROUP}/{TRAIN_MASK})"
+    return train, f"{MASK_GROUP}/{TRAIN_MASK}"
+
+
+def _saved_episode_stats(root: Path) -> dict[int, dict[str, dict[str, np.ndarray]]]:
+    """Per-episode stats as LeRobot's ``save_episode`` stored them (``meta/episodes`` columns
+    ``stats/<feature>/<stat>``), by episode index."""
+    import pandas as pd
+    from lerobot.datasets.utils import EPISODES_DIR
+    from lerobot.utils.utils import unflatten_dict
+
+    table = pd.concat([pd.read_parquet(p) for p in sorted((root / EPISODES_DIR).rglob("*.parquet"))])
+    columns = [c for c in table.columns if c.startswith("stats/")]
+    return {
+        int(row["episode_index"]): unflatten_dict({c: np.asarray(row[c]) for c in columns})["stats"]
+        for _, row in table.iterrows()
+    }
+
+
+def _per_node_stats(chunks: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Stats of (T, N, C) episodes per node and channel: (N, C) each (``count`` (1,)).
+
+    LeRobot pools (N, C) columns over nodes, giving one range to every joint angle, the finger positions and
+    the objects' zero entries; per-node stats let the normalizer scale each node's channels by their own range.
     """
     from lerobot.datasets.compute_stats import get_feature_stats
-    from lerobot.datasets.io_utils import load_stats, write_stats
 
-    stats = load_stats(root)
+    # float64: LeRobot's running std is E[x^2] - E[x]^2, which in float32 cancels for a node that barely moves
+    values = np.concatenate(chunks).astype(np.float64)
+    flat = get_feature_stats(values.reshape(len(values), -1), axis=0, keepdims=False)  # takes (samples, features)
+    return {k: v if k == "count" else v.reshape(values.shape[1:]) for k, v in flat.items()}
+
+
+def _write_stats(root: Path, graph_columns: dict[str, list[np.ndarray]], episodes: list[int]) -> None:
+    """Rewrite ``meta/stats.json`` from ``episodes`` only (same keys and shapes as LeRobot's): every feature
+    aggregated from its stored per-episode stats as LeRobot does, the graph columns per node."""
+    from lerobot.datasets.compute_stats import aggregate_stats
+    from lerobot.datasets.io_utils import write_stats
+
+    per_episode = _saved_episode_stats(root)
+    stats = aggregate_stats([per_episode[i] for i in episodes])
     for key, chunks in graph_columns.items():
-        values = np.concatenate(chunks)  # (T, N, C); LeRobot's stats take (samples, features)
-        flat = get_feature_stats(values.reshape(len(values), -1), axis=0, keepdims=False)
-        stats[key] = {k: v if k == "count" else v.reshape(values.shape[1:]) for k, v in flat.items()}
+        stats[key] = _per_node_stats([chunks[i] for i in episodes])
     write_stats(stats, root)
 
 
@@ -201,6 +259,8 @@ def convert_robomimic_file(
 
     Raises :class:`RobomimicFormatError` for bad input. With ``skip_bad_demos`` a demo-level problem (missing
     ``states``, NaN, zero length, wrong sizes) is logged and the demo skipped; file-level problems always raise.
+    ``meta/stats.json`` covers the episodes :func:`_stats_episodes` picks (the train split, where there is one);
+    ``meta/graphdiff_conversion.json`` lists them under ``stats``.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -232,7 +292,8 @@ def convert_robomimic_file(
             # Also on errors: LeRobot's open writers, left to garbage collection, would flush their buffers
             # into the staging directory after it has been removed.
             dataset.finalize()
-        _write_per_node_stats(root, written.graph_columns)
+        stats_episodes, stats_from = _stats_episodes(written.episodes, source.masks_of())
+        _write_stats(root, written.graph_columns, stats_episodes)
         loop_seconds = time.perf_counter() - loop_start
         write_topology(root, spec)
         info = {
@@ -243,6 +304,7 @@ def convert_robomimic_file(
             "joint_velocity_limit": JOINT_VELOCITY_LIMIT,
             "episodes": written.episodes,
             "skipped_demos": written.skipped,
+            "stats": {"from": stats_from, "episodes": stats_episodes},
         }
         (root / CONVERSION_INFO_FILE).write_text(json.dumps(info, indent=2))
         report = ConversionReport(
@@ -253,6 +315,8 @@ def convert_robomimic_file(
             num_frames=written.num_frames,
             skipped_demos=written.skipped,
             clipped_fraction=written.clipped_frames / max(written.num_frames, 1),
+            stats_from=stats_from,
+            stats_episodes=stats_episodes,
             seconds=time.perf_counter() - start,
             loop_seconds=loop_seconds,
         )
@@ -300,6 +364,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     print(f"Wrote {report.num_episodes} episodes ({report.num_frames} frames) of {report.task} to {report.output}")
     print(f"  repo_id: {report.repo_id}")
+    print(
+        f"  normalisation stats from {len(report.stats_episodes)} of {report.num_episodes} episodes: "
+        f"{report.stats_from} (listed in {CONVERSION_INFO_FILE})"
+    )
     if report.skipped_demos:
         print(f"  skipped {len(report.skipped_demos)} demos: {', '.join(report.skipped_demos)}")
     print(f"  joint-velocity labels clipped to +-{JOINT_VELOCITY_LIMIT} rad/s: {100 * report.clipped_fraction:.2f} %")

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from conversion.robomimic_layout import low_dim_obs_shapes
 from conversion.robomimic_reader import RobomimicDemo, RobomimicFile, RobomimicFormatError
 from lerobot_graphdiff.graph.scene import SceneGraphReader
 from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROBOT
@@ -54,7 +55,8 @@ class StateReplayer:
         self.source = source
         self.spec = source.spec
         self.env = make_env_from_env_args(source.env_args, JOINT_VELOCITY, render=render)
-        self.env.reset()
+        # What a demo's obs/<k> must look like per frame: the rebuilt env's own observation.
+        self.obs_shapes = low_dim_obs_shapes(self.env.reset(), self.spec.num_robots)
         self._loaded_signature: tuple | None = None
         self.reader = SceneGraphReader(self.spec, self.env.sim)
 
@@ -81,9 +83,30 @@ class StateReplayer:
                 key="states",
             )
 
+    def check_obs_shapes(self, demo: RobomimicDemo) -> None:
+        """Every recorded low-dim ``obs/<k>`` / ``next_obs/<k>`` has the rebuilt env's per-frame shape."""
+        for path, shape in demo.obs_shapes.items():
+            expected = self.obs_shapes.get(path.split("/", 1)[1])
+            if expected is not None and tuple(shape[1:]) != tuple(expected):
+                raise RobomimicFormatError(
+                    self.source.path,
+                    f"per-frame shape {tuple(shape[1:])}, the rebuilt {self.spec.task} env observes {tuple(expected)}",
+                    demo=demo.name,
+                    key=path,
+                )
+
+    def _load_demo_model(self, demo: RobomimicDemo) -> None:
+        try:
+            self.load_model(demo.model_file)
+        except ET.ParseError as err:
+            raise RobomimicFormatError(
+                self.source.path, f"model_file is not MJCF XML: {err}", demo=demo.name, key="attrs/model_file"
+            ) from None
+
     def replay(self, demo: RobomimicDemo) -> EpisodeArrays:
         """Every frame's graph observation and joint-velocity action label."""
-        self.load_model(demo.model_file)
+        self.check_obs_shapes(demo)
+        self._load_demo_model(demo)
         self.check_state_size(demo)
         spec, reader, T = self.spec, self.reader, demo.num_frames
         n_act = spec.num_robots * OSC_ACTION_DIM_PER_ROBOT

@@ -65,11 +65,22 @@ def low_dim_obs_keys(num_robots: int) -> tuple[str, ...]:
     return (OBJECT_OBS_KEY, *robot_keys)
 
 
+def robosuite_obs_key(key: str) -> str:
+    """The robosuite observable that robomimic's low-dim key ``key`` is copied from."""
+    return ROBOSUITE_OBJECT_OBS_KEY if key == OBJECT_OBS_KEY else key
+
+
+def low_dim_obs_shapes(robosuite_obs: dict, num_robots: int) -> dict[str, tuple[int, ...]]:
+    """Per-frame shapes of robomimic's low-dim keys, for those ``robosuite_obs`` provides."""
+    keys = [k for k in low_dim_obs_keys(num_robots) if robosuite_obs_key(k) in robosuite_obs]
+    return {k: np.shape(robosuite_obs[robosuite_obs_key(k)]) for k in keys}
+
+
 def robomimic_obs(robosuite_obs: dict, num_robots: int) -> dict[str, np.ndarray]:
     """Pick (and rename) robomimic's low-dim keys out of a robosuite observation dict."""
     out = {}
     for key in low_dim_obs_keys(num_robots):
-        source = ROBOSUITE_OBJECT_OBS_KEY if key == OBJECT_OBS_KEY else key
+        source = robosuite_obs_key(key)
         if source not in robosuite_obs:
             raise KeyError(f"robosuite observation has no {source!r} (needed for robomimic key {key!r})")
         out[key] = np.asarray(robosuite_obs[source], dtype=np.float64).copy()

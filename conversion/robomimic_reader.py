@@ -35,6 +35,7 @@ class RobomimicDemo:
     actions: np.ndarray  # (T, A) as recorded (OSC_POSE deltas + gripper per robot)
     model_file: str
     next_obs: dict[str, np.ndarray] = field(default_factory=dict)
+    obs_shapes: dict[str, tuple[int, ...]] = field(default_factory=dict)  # "obs/<k>", "next_obs/<k>" -> shape
 
     @property
     def num_frames(self) -> int:
@@ -125,16 +126,12 @@ class RobomimicFile:
         return {k: [n.decode() if isinstance(n, bytes) else str(n) for n in masks[k][()]] for k in masks}
 
     def read_demo(self, name: str) -> RobomimicDemo:
-        """Load and validate one demo."""
+        """Load and validate one demo: ``states`` and ``actions`` present, finite and of one length, a non-empty
+        ``model_file``, every ``obs/<k>`` / ``next_obs/<k>`` finite with one row per state."""
         group = self._h5["data"].get(name)
         if group is None:
             raise RobomimicFormatError(self.path, "no such demo", demo=name)
-        arrays = {}
-        for key in ("states", "actions"):
-            if key not in group:
-                raise RobomimicFormatError(self.path, f"missing '{key}'", demo=name, key=key)
-            arrays[key] = np.asarray(group[key][()], dtype=np.float64)
-        states, actions = arrays["states"], arrays["actions"]
+        states, actions = (self._finite_array(group, name, key) for key in ("states", "actions"))
         if states.ndim != 2 or len(states) == 0:
             raise RobomimicFormatError(
                 self.path, f"zero-length or malformed demo (states shape {states.shape})", demo=name, key="states"
@@ -144,24 +141,36 @@ class RobomimicFile:
                 self.path, f"{len(actions)} actions for {len(states)} states", demo=name, key="actions"
             )
         model_file = group.attrs.get("model_file")
-        if model_file is None:
-            raise RobomimicFormatError(self.path, "missing model_file attribute", demo=name, key="attrs/model_file")
-        next_obs = {}
+        if model_file is None or not str(model_file).strip():
+            problem = "missing" if model_file is None else "empty"
+            raise RobomimicFormatError(self.path, f"{problem} model_file attribute", demo=name, key="attrs/model_file")
+        observations = self._observations(group, name, len(states))
+        next_obs = {k.split("/", 1)[1]: v for k, v in observations.items() if k.startswith("next_obs/")}
+        shapes = {k: v.shape for k, v in observations.items()}
+        return RobomimicDemo(name, states, actions, str(model_file), next_obs, shapes)
+
+    def _finite_array(self, group, name: str, key: str) -> np.ndarray:
+        """``group[key]`` as float64; raises if it is missing or holds NaN/inf (naming the first bad step)."""
+        if key not in group:
+            raise RobomimicFormatError(self.path, f"missing '{key}'", demo=name, key=key)
+        value = np.asarray(group[key][()], dtype=np.float64)
+        if not np.isfinite(value).all():
+            bad = int(np.argwhere(~np.isfinite(value))[0, 0])
+            raise RobomimicFormatError(self.path, f"non-finite values (NaN/inf) from step {bad}", demo=name, key=key)
+        return value
+
+    def _observations(self, group, name: str, num_frames: int) -> dict[str, np.ndarray]:
+        """Every ``obs/<k>`` and ``next_obs/<k>`` array, keyed by that path; each must be finite (if float) and
+        have ``num_frames`` rows."""
+        out = {}
         for prefix in ("obs", "next_obs"):
-            if prefix not in group:
-                continue
-            for key, dset in group[prefix].items():
-                value = np.asarray(dset[()])
-                if np.issubdtype(value.dtype, np.floating) and not np.isfinite(value).all():
+            for key, dset in group[prefix].items() if prefix in group else ():
+                path, value = f"{prefix}/{key}", np.asarray(dset[()])
+                if value.ndim == 0 or len(value) != num_frames:
                     raise RobomimicFormatError(
-                        self.path, "non-finite values (NaN/inf)", demo=name, key=f"{prefix}/{key}"
+                        self.path, f"shape {value.shape} has not one row per state ({num_frames})", demo=name, key=path
                     )
-                if prefix == "next_obs":
-                    next_obs[key] = value
-        for key, value in arrays.items():
-            if not np.isfinite(value).all():
-                bad = int(np.argwhere(~np.isfinite(value))[0, 0])
-                raise RobomimicFormatError(
-                    self.path, f"non-finite values (NaN/inf) from step {bad}", demo=name, key=key
-                )
-        return RobomimicDemo(name, states, actions, str(model_file), next_obs)
+                if np.issubdtype(value.dtype, np.floating) and not np.isfinite(value).all():
+                    raise RobomimicFormatError(self.path, "non-finite values (NaN/inf)", demo=name, key=path)
+                out[path] = value
+        return out

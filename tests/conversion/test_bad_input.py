@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -15,27 +16,33 @@ from conversion.convert import convert_robomimic_file
 from conversion.robomimic_reader import RobomimicFormatError
 
 
-def _broken_copy(src, dst, edit):
-    shutil.copy(src, dst)
-    with h5py.File(dst, "r+") as f:
-        edit(f)
-    return dst
-
-
 def _set_env_name(f, name):
     args = json.loads(f["data"].attrs["env_args"])
     args["env_name"] = name
     f["data"].attrs["env_args"] = json.dumps(args)
 
 
-def _nan_in(key):
+def _rewrite(key, change, demo="demo_1"):
+    """An edit replacing ``data/<demo>/<key>`` by ``change(its array)``."""
+
     def edit(f):
-        data = f[f"data/demo_1/{key}"][()]
-        data[2, 0] = np.nan
-        del f[f"data/demo_1/{key}"]
-        f[f"data/demo_1/{key}"] = data
+        data = change(f[f"data/{demo}/{key}"][()])
+        del f[f"data/{demo}/{key}"]
+        f[f"data/{demo}/{key}"] = data
 
     return edit
+
+
+def _non_finite_in(key, value=np.nan, demo="demo_1"):
+    def change(data):
+        data[2, 0] = value
+        return data
+
+    return _rewrite(key, change, demo)
+
+
+def _set_model_file(f, value):
+    f["data/demo_1"].attrs["model_file"] = value
 
 
 def _zero_length(f):
@@ -47,9 +54,33 @@ def _zero_length(f):
 
 DEMO_LEVEL = {
     "missing states": (lambda f: f.__delitem__("data/demo_1/states"), ["demo_1", "'states'"]),
-    "nan in states": (_nan_in("states"), ["demo_1", "'states'", "NaN"]),
-    "nan in observations": (_nan_in("obs/robot0_joint_pos"), ["demo_1", "obs/robot0_joint_pos", "NaN"]),
+    "nan in states": (_non_finite_in("states"), ["demo_1", "'states'", "NaN"]),
+    "nan in actions": (_non_finite_in("actions"), ["demo_1", "'actions'", "NaN/inf", "step 2"]),
+    "inf in actions": (_non_finite_in("actions", np.inf), ["demo_1", "'actions'", "NaN/inf", "step 2"]),
+    "nan in observations": (_non_finite_in("obs/robot0_joint_pos"), ["demo_1", "obs/robot0_joint_pos", "NaN"]),
     "zero-length demo": (_zero_length, ["demo_1", "zero-length"]),
+    "states shorter than actions": (_rewrite("states", lambda a: a[:-1]), ["demo_1", "'actions'", "states"]),
+    "observation of the wrong width": (
+        _rewrite("obs/robot0_eef_pos", lambda a: a[:, :2]),
+        ["demo_1", "'obs/robot0_eef_pos'", "(2,)", "observes (3,)"],
+    ),
+    "next_obs of the wrong width": (
+        _rewrite("next_obs/robot0_joint_pos", lambda a: a[:, :6]),
+        ["demo_1", "'next_obs/robot0_joint_pos'", "(6,)", "observes (7,)"],
+    ),
+    "observation rows disagree with states": (
+        _rewrite("obs/object", lambda a: a[:-1]),
+        ["demo_1", "'obs/object'", "one row per state"],
+    ),
+    "missing model_file": (
+        lambda f: f["data/demo_1"].attrs.__delitem__("model_file"),
+        ["demo_1", "'attrs/model_file'", "missing model_file"],
+    ),
+    "empty model_file": (lambda f: _set_model_file(f, ""), ["demo_1", "'attrs/model_file'", "empty model_file"]),
+    "model_file not xml": (
+        lambda f: _set_model_file(f, "<mujoco"),
+        ["demo_1", "'attrs/model_file'", "not MJCF XML"],
+    ),
 }
 FILE_LEVEL = {
     "missing env_args": (lambda f: f["data"].attrs.__delitem__("env_args"), ["env_args"]),
@@ -63,9 +94,9 @@ def _assert_nothing_written(out):
 
 
 @pytest.mark.parametrize("case", sorted(DEMO_LEVEL) + sorted(FILE_LEVEL))
-def test_bad_file_is_refused_with_a_precise_error(tmp_path, lift_demo_file, case):
+def test_bad_file_is_refused_with_a_precise_error(tmp_path, lift_demo_file, edited_copy, case):
     edit, expected = {**DEMO_LEVEL, **FILE_LEVEL}[case]
-    bad = _broken_copy(lift_demo_file, tmp_path / "bad.hdf5", edit)
+    bad = edited_copy(lift_demo_file, tmp_path / "bad.hdf5", edit)
     out = tmp_path / "out"
     with pytest.raises(RobomimicFormatError) as err:
         convert_robomimic_file(bad, out, progress=False)
@@ -76,8 +107,8 @@ def test_bad_file_is_refused_with_a_precise_error(tmp_path, lift_demo_file, case
 
 
 @pytest.mark.parametrize("case", sorted(DEMO_LEVEL))
-def test_skip_bad_demos_converts_the_rest(tmp_path, lift_demo_file, case):
-    bad = _broken_copy(lift_demo_file, tmp_path / "bad.hdf5", DEMO_LEVEL[case][0])
+def test_skip_bad_demos_converts_the_rest(tmp_path, lift_demo_file, edited_copy, case):
+    bad = edited_copy(lift_demo_file, tmp_path / "bad.hdf5", DEMO_LEVEL[case][0])
     report = convert_robomimic_file(bad, tmp_path / "out", skip_bad_demos=True, progress=False)
     assert list(report.skipped_demos) == ["demo_1"]
     with h5py.File(lift_demo_file) as f:
@@ -100,8 +131,8 @@ def test_unknown_filter_key(tmp_path, lift_demo_file):
         convert_robomimic_file(lift_demo_file, tmp_path / "out", filter_key="test", progress=False)
 
 
-def test_cli_reports_errors_without_traceback(tmp_path, lift_demo_file):
-    bad = _broken_copy(lift_demo_file, tmp_path / "bad.hdf5", DEMO_LEVEL["missing states"][0])
+def test_cli_reports_errors_without_traceback(tmp_path, lift_demo_file, edited_copy):
+    bad = edited_copy(lift_demo_file, tmp_path / "bad.hdf5", DEMO_LEVEL["missing states"][0])
     proc = subprocess.run(
         [sys.executable, "-m", "conversion.convert", "--input", str(bad), "--output", str(tmp_path / "out")],
         capture_output=True,
@@ -139,3 +170,45 @@ def test_ctrl_c_leaves_no_partial_dataset(tmp_path, lift_demo_file):
     assert proc.returncode == 130, stderr[-2000:]
     assert "interrupted, nothing written" in stderr
     _assert_nothing_written(out)
+
+
+def _snapshot(root):
+    return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _assert_is_the_dataset(out, snapshot, num_episodes):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    assert _snapshot(out) == snapshot
+    assert LeRobotDataset("local/out", root=out).meta.total_episodes == num_episodes
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.partial")]
+
+
+def test_failed_overwrite_leaves_the_previous_dataset(tmp_path, lift_demo_file, edited_copy):
+    out = tmp_path / "out"
+    convert_robomimic_file(lift_demo_file, out, filter_key="valid", progress=False)
+    before = _snapshot(out)
+    # the bad demo comes after four good ones have been written
+    bad = edited_copy(lift_demo_file, tmp_path / "bad.hdf5", _non_finite_in("actions", demo="demo_4"))
+    with pytest.raises(RobomimicFormatError, match="demo 'demo_4'"):
+        convert_robomimic_file(bad, out, overwrite=True, progress=False)
+    _assert_is_the_dataset(out, before, num_episodes=1)
+
+
+def test_failed_swap_restores_the_previous_dataset(tmp_path, lift_demo_file, monkeypatch):
+    """The new dataset replaces the old one by renames; if moving the new one in fails, the old one is back."""
+    out = tmp_path / "out"
+    convert_robomimic_file(lift_demo_file, out, filter_key="valid", progress=False)
+    before = _snapshot(out)
+    rename = Path.rename
+
+    def failing_rename(self, target):
+        if Path(target) == out and self.name == "dataset":  # the staged dataset moving in
+            raise OSError("simulated failure of the final rename")
+        return rename(self, target)
+
+    monkeypatch.setattr(Path, "rename", failing_rename)
+    with pytest.raises(OSError, match="simulated failure"):
+        convert_robomimic_file(lift_demo_file, out, overwrite=True, progress=False)
+    monkeypatch.undo()
+    _assert_is_the_dataset(out, before, num_episodes=1)

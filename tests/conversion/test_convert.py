@@ -45,17 +45,69 @@ def test_frames_episodes_and_shapes(dataset, lift_demo_file):
     assert item["task"] == get_task_spec("Lift").description
 
 
-def test_stats_cover_every_column(dataset):
-    for key in (OBS_STATE, OBS_ENV_STATE, OBS_NODE_POSITIONS, OBS_NODE_FEATURES, ACTION):
+def _frames_of(dataset, key, episodes):
+    table = dataset.hf_dataset.filter(lambda e: e in episodes, input_columns="episode_index")
+    return np.stack([np.asarray(v) for v in table[key]])
+
+
+def test_stats_cover_every_column_over_the_train_split(dataset, lift_dataset):
+    info = json.loads((lift_dataset.root / CONVERSION_INFO_FILE).read_text())
+    train = [e["episode_index"] for e in info["episodes"] if "train" in e["masks"]]
+    assert info["stats"] == {"from": "mask/train", "episodes": train}
+    assert len(train) < dataset.meta.total_episodes
+    for key in (OBS_STATE, OBS_ENV_STATE, OBS_NODE_POSITIONS, OBS_NODE_FEATURES, ACTION, "index", "timestamp"):
         stats = dataset.meta.stats[key]
-        assert {"mean", "std", "min", "max"} <= set(stats)
+        assert {"mean", "std", "min", "max", "count"} <= set(stats)
         # vectors: one value per entry; graph columns: per node and channel (not pooled over nodes)
         assert np.asarray(stats["mean"]).shape == tuple(dataset.meta.features[key]["shape"])
-    positions = np.stack([np.asarray(p) for p in dataset.hf_dataset[OBS_NODE_POSITIONS]])
-    assert np.allclose(dataset.meta.stats[OBS_NODE_POSITIONS]["mean"], positions.mean(axis=0), atol=1e-5)
-    assert np.allclose(dataset.meta.stats[OBS_NODE_POSITIONS]["max"], positions.max(axis=0), atol=1e-6)
+        values = _frames_of(dataset, key, train)
+        assert int(np.asarray(stats["count"]).item()) == len(values)
+        assert np.allclose(stats["mean"], values.mean(axis=0), atol=1e-5)
+        # LeRobot's own std (float32 E[x^2] - E[x]^2) is a few % off for small spreads; the per-node one is exact
+        rtol = 1e-5 if key in (OBS_NODE_POSITIONS, OBS_NODE_FEATURES) else 5e-2
+        assert np.allclose(stats["std"], values.astype(np.float64).std(axis=0), rtol=rtol, atol=1e-6)
+        assert np.allclose(stats["min"], values.min(axis=0), atol=1e-6)
+        assert np.allclose(stats["max"], values.max(axis=0), atol=1e-6)
     assert np.all(np.asarray(dataset.meta.stats[ACTION]["max"]) <= 1.0)
     assert np.all(np.asarray(dataset.meta.stats[ACTION]["min"]) >= -1.0)
+
+
+def _demo_replaced_by(target, replacement):
+    """An edit giving demo ``target`` the content of demo ``replacement``."""
+
+    def edit(f):
+        del f[f"data/{target}"]
+        f.copy(f[f"data/{replacement}"], f["data"], name=target)
+
+    return edit
+
+
+def _stats_json(root):
+    return json.loads((root / "meta" / "stats.json").read_text())
+
+
+def test_stats_come_from_the_train_demos_only(tmp_path, lift_dataset, lift_demo_file, edited_copy):
+    """Changing a validation demo leaves every statistic (LeRobot's and the per-node ones) as it was;
+    changing a train demo changes them."""
+    with h5py.File(lift_demo_file) as f:
+        train, valid = ([n.decode() for n in f[f"mask/{k}"][()]] for k in ("train", "valid"))
+    baseline = _stats_json(lift_dataset.root)
+    for changed, other, expect_equal in ((valid[0], train[1], True), (train[0], valid[0], False)):
+        source = edited_copy(lift_demo_file, tmp_path / f"{changed}.hdf5", _demo_replaced_by(changed, other))
+        report = convert_robomimic_file(source, tmp_path / changed, progress=False)
+        stats = _stats_json(tmp_path / changed)
+        assert (stats == baseline) is expect_equal, changed
+        for key in (OBS_NODE_POSITIONS, OBS_NODE_FEATURES, ACTION, OBS_STATE):
+            assert (stats[key] == baseline[key]) is expect_equal, (changed, key)
+        assert report.stats_from == "mask/train"
+
+
+def test_stats_come_from_every_demo_without_a_train_mask(tmp_path, lift_demo_file, edited_copy):
+    source = edited_copy(lift_demo_file, tmp_path / "no_masks.hdf5", lambda f: f.__delitem__("mask"))
+    report = convert_robomimic_file(source, tmp_path / "out", progress=False)
+    assert report.stats_episodes == list(range(report.num_episodes))
+    assert report.stats_from.startswith("all episodes")
+    assert _stats_json(tmp_path / "out")[ACTION]["count"] == [report.num_frames]
 
 
 def test_topology_and_conversion_info_are_stored(lift_dataset):
@@ -132,4 +184,6 @@ def test_cli_prints_throughput_and_dataset(tmp_path, lift_demo_file):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert f"to {out}" in proc.stdout and "frames/s" in proc.stdout
+    # only a validation demo is converted: no train episode to take the stats from
+    assert "normalisation stats from 1 of 1 episodes: all episodes (none is in mask/train)" in proc.stdout
     assert (out / "meta" / "info.json").is_file()
