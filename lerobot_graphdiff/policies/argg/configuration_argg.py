@@ -1,0 +1,84 @@
+"""Configuration of the ARGG policy (LeRobot type ``argg``): autoregressive graph generation of the action graph."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot.configs import PreTrainedConfig
+
+from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
+
+HEADS = ("deterministic", "diffusion")
+
+
+@PreTrainedConfig.register_subclass("argg")
+@dataclass
+class ARGGConfig(GraphPolicyConfig):
+    """ARGG (thesis §3.2.3): the action graph is generated one robot node per step, base to end-effector.
+
+    Step k sees the EGNN encoding of the observation graph (every node, FiLM from its graph embedding), the
+    trajectories of the nodes generated before it, and which node it generates; the nodes not generated yet carry
+    no trajectory. It is the reverse of an absorbing chain that removes robot nodes from the end-effector inwards.
+    Training is teacher forcing over every step of that chain in one batched pass. The fields shared with the other
+    graph policies are documented in :class:`~lerobot_graphdiff.policies.graph_config.GraphPolicyConfig`; the
+    denoising schedule there is used by the ``diffusion`` head only.
+
+    Args:
+        head: what predicts a node's H-step trajectory from its embedding:
+            ``deterministic`` (the thesis: MSE regression; one trajectory per observation) or ``diffusion`` (a small
+            per-node denoising MLP, DDPM-trained, sampled with ``noise_scheduler_type`` / ``num_inference_steps``;
+            models a distribution).
+        node_order: node names in generation order (every action-carrying node once); empty for the thesis order
+            (the topology's robot node order: per robot, joint 1 ... joint 7, then the fingers; robot 0 first).
+        generator_layers: FiLM-conditioned EGCL rounds of the generator (thesis: 2).
+        generator_hidden_dim: width of the generator (None: ``hidden_dim``); the generator runs once per step on
+            every step's graph in training, so it is the main cost of a training step.
+        head_hidden_dim, head_layers: width and hidden layers of the diffusion head's MLP.
+    """
+
+    head: str = "deterministic"
+    node_order: list[str] | None = None
+    generator_layers: int = 2
+    generator_hidden_dim: int | None = None
+    head_hidden_dim: int = 256
+    head_layers: int = 3
+
+    # The diffusion head samples with a few DDIM steps by default.
+    noise_scheduler_type: str = "DDIM"
+    num_inference_steps: int | None = 10
+
+    def validate_own_fields(self) -> None:
+        self._check_choice("head", HEADS)
+        self._check_positive("generator_layers", "head_hidden_dim", "head_layers")
+        if self.generator_hidden_dim is not None:
+            self._check_positive("generator_hidden_dim")
+        if self.hidden_dim % 2 or self.generator_width % 2:
+            raise ValueError(
+                f"ARGGConfig.hidden_dim and generator_hidden_dim must be even (sinusoidal step embedding), got "
+                f"{self.hidden_dim} and {self.generator_width}"
+            )
+
+    @property
+    def generator_width(self) -> int:
+        return self.generator_hidden_dim or self.hidden_dim
+
+    def validate_topology(self) -> None:
+        super().validate_topology()
+        self.generation_order()
+
+    def generation_order(self) -> list[int]:
+        """Node indices in generation order; a ValueError says what is wrong with ``node_order``."""
+        names = self.graph_topology["node_names"]
+        carriers = [i for i, entry in enumerate(self.graph_topology["action_index"]) if entry >= 0]
+        if not self.node_order:
+            return carriers
+        unknown = [name for name in self.node_order if name not in names]
+        if unknown:
+            raise ValueError(f"ARGGConfig.node_order names nodes the graph lacks: {unknown} (nodes: {names})")
+        order = [names.index(name) for name in self.node_order]
+        if sorted(order) != carriers:
+            raise ValueError(
+                f"ARGGConfig.node_order must list every action-carrying node exactly once: "
+                f"{[names[i] for i in carriers]}, got {self.node_order}"
+            )
+        return order

@@ -1,0 +1,296 @@
+"""ARGG policy: the action graph generated one robot node per step by an EGNN, conditioned on the observation graph.
+
+Step k of the generation (k = 0 ... K-1 over the K action-carrying nodes in ``node_order``) runs the generator
+EGNN on the scene graph in which every node has a *role*: object, generated (its trajectory is known: generated at
+an earlier step, or the ground truth in teacher forcing), query (the node of step k; only its already executed
+steps are known, with inpainting) or pending (generated later: no trajectory). Every node sits at its observed
+position and carries its observation encoding, so masking a node hides its action, never its geometry. The head
+turns the query node's embedding (with the graph's mean embedding) into its H-step trajectory.
+
+Training runs all K steps of every sample as one batch of B x K graphs (teacher forcing); sampling runs exactly K
+generator passes.
+"""
+
+from __future__ import annotations
+
+import torch
+from lerobot.utils.constants import ACTION
+from torch import Tensor, nn
+
+from lerobot_graphdiff.nn import (
+    DiffusionStepEncoder,
+    FiLM,
+    FiLMGenerator,
+    GlobalContext,
+    GraphEncoding,
+    GraphStructure,
+    apply_film,
+    egcl_stack,
+    masked_mean_pool,
+)
+from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
+from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder, make_noise_scheduler
+from lerobot_graphdiff.policies.graph_policy import ACTION_IS_PAD, GraphPolicy
+
+ROLE_OBJECT, ROLE_GENERATED, ROLE_QUERY, ROLE_PENDING = range(4)
+
+
+def _mlp(in_dim: int, hidden_dim: int, out_dim: int, hidden_layers: int = 1) -> nn.Sequential:
+    layers: list[nn.Module] = [nn.Linear(in_dim, hidden_dim), nn.SiLU()]
+    for _ in range(hidden_layers - 1):
+        layers += [nn.Linear(hidden_dim, hidden_dim), nn.SiLU()]
+    return nn.Sequential(*layers, nn.Linear(hidden_dim, out_dim))
+
+
+class NodeGenerator(nn.Module):
+    """EGNN over step graphs: node inputs (trajectory values, which of them are visible, observation encoding,
+    role) -> ``num_layers`` x (FiLM -> global context -> EGCL) -> per-node embeddings (G, N, width)."""
+
+    def __init__(self, config: ARGGConfig, num_edge_types: int):
+        super().__init__()
+        width, horizon = config.generator_width, config.horizon
+        self.input_mlp = _mlp(2 * horizon + config.hidden_dim, width, width)
+        self.role_embedding = nn.Embedding(4, width)
+        self.edge_type_embedding = nn.Embedding(num_edge_types, config.edge_type_embed_dim)
+        self.layers = egcl_stack(
+            config.generator_layers,
+            width,
+            config.edge_type_embed_dim,
+            config.n_obs_steps,
+            False,
+            geometry=config.message_geometry(),
+        )
+        self.global_context = nn.ModuleList(GlobalContext(width) for _ in range(config.generator_layers))
+
+    def forward(
+        self,
+        values: Tensor,
+        visible: Tensor,
+        roles: Tensor,
+        encoding: GraphEncoding,
+        film: FiLM,
+        edge_type: Tensor,
+        graph: GraphStructure,
+    ) -> Tensor:
+        """values / visible (G, N, H), roles (G, N) or (N,), encoding and film of the G graphs."""
+        inputs = torch.cat([values * visible, visible.to(values.dtype), encoding.nodes], dim=-1)
+        h = self.input_mlp(inputs) + self.role_embedding(roles)
+        edge_attr = self.edge_type_embedding(edge_type)
+        for index, (layer, context) in enumerate(zip(self.layers, self.global_context, strict=True)):
+            h = apply_film(h, *film.layer(index))
+            h, _ = layer(context(h, graph), encoding.coords, edge_attr, graph)
+        return h
+
+
+class DenoisingHead(nn.Module):
+    """Per-node denoiser: (noisy H-step trajectory, diffusion step, node readout) -> noise (or clean) prediction."""
+
+    def __init__(self, horizon: int, readout_dim: int, hidden_dim: int, hidden_layers: int):
+        super().__init__()
+        self.step_encoder = DiffusionStepEncoder(hidden_dim)
+        self.mlp = _mlp(horizon + hidden_dim + readout_dim, hidden_dim, horizon, hidden_layers)
+
+    def forward(self, noisy: Tensor, timesteps: Tensor, readout: Tensor) -> Tensor:
+        return self.mlp(torch.cat([noisy, self.step_encoder(timesteps), readout], dim=-1))
+
+
+class ARGGNetwork(nn.Module):
+    """Observation encoder -> FiLM generator -> node generator -> head (deterministic MLP or denoising head).
+
+    Buffers: ``order`` (K,) node indices in generation order, ``order_position`` (N,) each node's step (-1 for
+    objects).
+    """
+
+    def __init__(self, config: ARGGConfig):
+        super().__init__()
+        self.topology = GraphTopology(config)
+        order = torch.as_tensor(config.generation_order(), dtype=torch.long)
+        position = torch.full((self.topology.num_nodes,), -1, dtype=torch.long)
+        position[order] = torch.arange(len(order))
+        self.register_buffer("order", order, persistent=False)
+        self.register_buffer("order_position", position, persistent=False)
+        width = config.generator_width
+        self.encoder = ObservationEncoder(config, self.topology.num_edge_types)
+        self.film = FiLMGenerator(config.hidden_dim, width, config.generator_layers)
+        self.generator = NodeGenerator(config, self.topology.num_edge_types)
+        if config.head == "deterministic":
+            self.head = _mlp(2 * width, width, config.horizon)
+        else:
+            self.head = DenoisingHead(config.horizon, 2 * width, config.head_hidden_dim, config.head_layers)
+
+    @property
+    def num_steps(self) -> int:
+        return len(self.order)
+
+    def step_roles(self, steps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """For generation steps (S,): roles (S, N), generated (S, N) bool, query (S, N) bool."""
+        position = self.order_position.unsqueeze(0)
+        step = steps.unsqueeze(1)
+        generated = (position >= 0) & (position < step)
+        query = position == step
+        roles = torch.full_like(generated, ROLE_PENDING, dtype=torch.long)
+        roles = torch.where(generated, ROLE_GENERATED, torch.where(query, ROLE_QUERY, roles))
+        roles = torch.where(position < 0, ROLE_OBJECT, roles)
+        return roles, generated, query
+
+    def readouts(
+        self,
+        values: Tensor,
+        known: Tensor | None,
+        steps: Tensor,
+        encoding: GraphEncoding,
+        film: FiLM,
+        graph: GraphStructure,
+    ) -> Tensor:
+        """Query-node readouts (B, S, 2 * width) of generation steps ``steps`` (S,), all in one batch of B x S graphs.
+
+        ``values`` (B, N, H): node trajectories; step k sees only those of the nodes generated before k (and the
+        ``known`` (B, H) executed steps of its query node).
+        """
+        b, n, h = values.shape
+        s = len(steps)
+        roles, generated, query = self.step_roles(steps)
+        visible = generated.view(1, s, n, 1).expand(b, s, n, h)
+        if known is not None:
+            visible = visible | (query.view(1, s, n, 1) & known.view(b, 1, 1, h))
+        graphs = b * s
+        step_encoding = GraphEncoding(
+            nodes=encoding.nodes.repeat_interleave(s, 0),
+            coords=encoding.coords.repeat_interleave(s, 0),
+            graph=encoding.graph.repeat_interleave(s, 0),
+        )
+        embeddings = self.generator(
+            values.repeat_interleave(s, 0),
+            visible.reshape(graphs, n, h),
+            roles.repeat(b, 1),
+            step_encoding,
+            film.repeat_interleave(s),
+            self.topology.edge_type,
+            graph,
+        )  # (B * S, N, width)
+        query_nodes = self.order[steps].repeat(b)  # (B * S,)
+        query_embedding = embeddings[torch.arange(graphs, device=values.device), query_nodes]
+        readout = torch.cat([query_embedding, masked_mean_pool(embeddings)], dim=-1)
+        return readout.view(b, s, -1)
+
+
+class ARGGPolicy(GraphPolicy):
+    """ARGG as a LeRobot policy (expects batches already normalised by its preprocessor).
+
+    Batch contract of ``forward`` (training): ``observation.graph.node_features`` (B, n_obs_steps, N, F),
+    ``observation.graph.node_positions`` (B, n_obs_steps, N, 3) [+ ``..._standardized`` (B, n_obs_steps, N, 3)],
+    ``action`` (B, horizon, A), ``action_is_pad`` (B, horizon) bool.
+    """
+
+    config_class = ARGGConfig
+    name = "argg"
+
+    def __init__(self, config: ARGGConfig, dataset_meta=None, **kwargs):
+        super().__init__(config, dataset_meta=dataset_meta, **kwargs)
+        self.noise_scheduler = make_noise_scheduler(config)
+        self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
+
+    def build_model(self, config: ARGGConfig) -> ARGGNetwork:
+        return ARGGNetwork(config)
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """Teacher-forced loss of every generation step (MSE of the trajectory, or the head's denoising loss);
+        padded and known (inpainted) steps left out, every action entry weighted once."""
+        model = self.model
+        actions, is_pad = batch[ACTION], batch[ACTION_IS_PAD]
+        if actions.shape[1] != self.config.horizon:
+            raise ValueError(
+                f"batch[{ACTION!r}] has {actions.shape[1]} steps, the config's horizon is {self.config.horizon}"
+            )
+        graph = model.topology.graph()
+        encoding = model.encoder(batch, model.topology, graph)
+        film = model.film(encoding.graph)
+        clean = model.topology.actions_to_nodes(actions)  # (B, N, H)
+        known = self.known_steps(is_pad)
+        steps = torch.arange(model.num_steps, device=actions.device)
+        readout = model.readouts(clean, known, steps, encoding, film, graph)  # (B, K, R)
+        target = clean[:, model.order]  # (B, K, H)
+        if self.config.head == "deterministic":
+            prediction = model.head(readout)
+        else:
+            prediction, target = self._denoising_prediction(readout, target, known)
+        weight = ~is_pad if known is None else ~is_pad & ~known  # (B, H)
+        weight = weight.unsqueeze(1) * model.topology.node_weight[model.order].view(1, -1, 1)  # (B, K, H)
+        weight = weight.to(prediction.dtype)
+        squared_error = (prediction - target).pow(2) * weight
+        if reduction == "none":
+            return squared_error.flatten(1).sum(1) / weight.flatten(1).sum(1).clamp(min=1e-6), {}
+        return squared_error.sum() / weight.sum().clamp(min=1e-6), {}
+
+    def _denoising_prediction(self, readout: Tensor, clean: Tensor, known: Tensor | None) -> tuple[Tensor, Tensor]:
+        """One random diffusion step per (sample, node): the head's prediction and its target."""
+        b, k, h = clean.shape
+        noise = torch.randn_like(clean)
+        timesteps = torch.randint(0, self.config.num_train_timesteps, (b * k,), device=clean.device)
+        noisy = self.noise_scheduler.add_noise(clean.reshape(b * k, h), noise.reshape(b * k, h), timesteps)
+        noisy = noisy.view(b, k, h)
+        if known is not None:
+            noisy = torch.where(known.unsqueeze(1), clean, noisy)
+        prediction = self.model.head(noisy.reshape(b * k, h), timesteps, readout.reshape(b * k, -1)).view(b, k, h)
+        return prediction, (noise if self.config.prediction_type == "epsilon" else clean)
+
+    @torch.no_grad()
+    def teacher_forced(self, batch: dict[str, Tensor]) -> Tensor:
+        """Deterministic head: every step's trajectory prediction (B, K, H) given the batch's ground truth."""
+        model = self.inference_model
+        graph = model.topology.graph()
+        encoding = model.encoder(batch, model.topology, graph)
+        clean = model.topology.actions_to_nodes(batch[ACTION])
+        known = self.known_steps(batch[ACTION_IS_PAD]) if ACTION_IS_PAD in batch else None
+        steps = torch.arange(model.num_steps, device=clean.device)
+        return model.head(model.readouts(clean, known, steps, encoding, model.film(encoding.graph), graph))
+
+    def sample(
+        self,
+        observation: dict[str, Tensor],
+        noise: Tensor | None = None,
+        known_actions: Tensor | None = None,
+        known: Tensor | None = None,
+        teacher: Tensor | None = None,
+    ) -> Tensor:
+        """Generate the nodes one per step; returns the whole (B, horizon, A) normalised window.
+
+        ``noise`` (B, K, horizon): the diffusion head's initial samples, one per step. ``teacher`` (B, N, horizon):
+        node trajectories that the later steps see instead of the generated ones (to check that generation
+        reproduces teacher forcing); the generated ones are still returned.
+        """
+        model = self.inference_model
+        topology = model.topology
+        graph = topology.graph()
+        encoding = model.encoder(observation, topology, graph)
+        film = model.film(encoding.graph)
+        b, device = encoding.nodes.shape[0], encoding.nodes.device
+        values = torch.zeros(b, topology.num_nodes, self.config.horizon, device=device)
+        generated = torch.zeros_like(values)
+        clamp = topology.actions_to_nodes(known_actions).float() if known is not None else None
+        for step in range(model.num_steps):
+            node = model.order[step]
+            readout = model.readouts(values, known, model.order.new_tensor([step]), encoding, film, graph)[:, 0]
+            if self.config.head == "deterministic":
+                trajectory = model.head(readout).float()
+            else:
+                trajectory = self._denoise(readout, None if noise is None else noise[:, step], known, clamp, node)
+            if clamp is not None:
+                trajectory = torch.where(known, clamp[:, node], trajectory)
+            generated[:, node] = trajectory
+            values[:, node] = trajectory if teacher is None else teacher[:, node]
+        return topology.nodes_to_actions(generated)
+
+    def _denoise(self, readout: Tensor, noise: Tensor | None, known, clamp, node) -> Tensor:
+        """The diffusion head's reverse chain for one node (float32 under autocast): (B, H)."""
+        head = self.inference_model.head
+        b, device = readout.shape[0], readout.device
+        sample = noise if noise is not None else torch.randn(b, self.config.horizon, device=device)
+        sample = sample.float()
+        self.noise_scheduler.set_timesteps(self.num_inference_steps)
+        for t in self.noise_scheduler.timesteps:
+            if clamp is not None:
+                sample = torch.where(known, clamp[:, node], sample)
+            prediction = head(sample, t.expand(b).to(device), readout).float()
+            sample = self.noise_scheduler.step(prediction, t, sample).prev_sample
+        return sample

@@ -1,0 +1,263 @@
+"""ARGG policy, config and generation order on a real (small) Lift LeRobotDataset and the Transport graph."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.graph.spec import get_task_spec
+from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
+from lerobot_graphdiff.policies.argg.modeling_argg import ARGGPolicy
+
+HEADS = ("deterministic", "diffusion")
+
+
+def _processed(pre, raw):
+    return pre({k: v.clone() for k, v in raw.items()})
+
+
+def _chunk(policy, batch, seed=0):
+    torch.manual_seed(seed)
+    return policy.predict_action_chunk(batch)
+
+
+@pytest.fixture(scope="module", params=HEADS)
+def tiny(request, lift_random_dataset, make_tiny_argg, training_batch):
+    torch.manual_seed(0)
+    policy, pre, post = make_tiny_argg(lift_random_dataset, head=request.param)
+    raw = training_batch(lift_random_dataset, policy.config, [0, 1, 15, 29, 30, 50, 89])
+    return policy, pre, post, raw
+
+
+def _observation(batch):
+    return {k: v for k, v in batch.items() if k.startswith("observation.graph")}
+
+
+def test_factory_finds_the_plugin_policy(tiny):
+    policy, pre, _, _ = tiny
+    assert get_policy_class("argg") is ARGGPolicy and isinstance(policy, ARGGPolicy)
+    assert policy.config.graph_topology == get_task_spec("Lift").to_dict()
+    assert any(type(s).__name__ == "GraphObservationProcessorStep" for s in pre.steps)
+    names = policy.config.graph_topology["node_names"]
+    # the thesis order: base to end-effector, then the fingers; the cube is never generated
+    assert [names[i] for i in policy.model.order.tolist()] == names[:9]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"head": "gmm"}, "head must be one of"),
+        ({"generator_layers": 0}, "generator_layers"),
+        ({"generator_hidden_dim": 33}, "even"),
+        ({"node_order": ["robot0_joint1", "robot0_joint9"]}, "node_order names nodes the graph lacks"),
+        ({"node_order": ["robot0_joint1", "robot0_joint2"]}, "every action-carrying node exactly once"),
+        ({"node_order": [*get_task_spec("Lift").node_names[:8], "cube"]}, "every action-carrying node exactly once"),
+        ({"n_action_steps": 20}, "n_action_steps"),
+        ({"noise_scheduler_type": "PNDM"}, "noise_scheduler_type"),
+    ],
+)
+def test_config_validation_errors(overrides, message, tiny_argg_settings):
+    spec = get_task_spec("Lift")
+    with pytest.raises(ValueError, match=message):
+        ARGGConfig(**{**tiny_argg_settings, **overrides, "graph_topology": spec.to_dict()})
+
+
+def test_custom_node_order_is_followed(lift_random_dataset, make_tiny_argg):
+    names = list(get_task_spec("Lift").node_names)
+    order = names[:9][::-1]  # end-effector first
+    policy, _, _ = make_tiny_argg(lift_random_dataset, node_order=order)
+    assert [names[i] for i in policy.model.order.tolist()] == order
+
+
+def test_loss_trains_and_weighs_each_action_entry_once(tiny):
+    policy, pre, _, raw = tiny
+    policy = copy.deepcopy(policy)
+    batch = _processed(pre, raw)
+    weights = policy.model.topology.node_weight
+    torch.testing.assert_close(weights, torch.tensor([1.0] * 7 + [0.5, 0.5, 0.0]))
+    policy.train()
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=3e-3)
+    torch.manual_seed(0)
+    losses = []
+    for _ in range(40):
+        loss, _ = policy.forward(batch)
+        losses.append(loss.item())
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    first, last = sum(losses[:5]) / 5, sum(losses[-5:]) / 5
+    assert all(map(math.isfinite, losses)) and last < 0.8 * first, losses
+
+
+def test_teacher_forcing_is_causal(tiny):
+    """The readout of step k does not move when the ground truth of node k or any later node changes, and does
+    move when an earlier node's changes."""
+    policy, pre, _, raw = tiny
+    batch = _processed(pre, raw)
+    model = policy.model.eval()
+    graph = model.topology.graph()
+    encoding = model.encoder(batch, model.topology, graph)
+    film = model.film(encoding.graph)
+    clean = model.topology.actions_to_nodes(batch[ACTION])
+    steps = torch.arange(model.num_steps)
+    with torch.no_grad():
+        base = model.readouts(clean, None, steps, encoding, film, graph)
+        for k in (0, 4, 8):
+            changed = clean.clone()
+            later = model.order[k:]
+            changed[:, later] += torch.randn_like(changed[:, later])
+            moved = model.readouts(changed, None, steps, encoding, film, graph)
+            torch.testing.assert_close(moved[:, : k + 1], base[:, : k + 1], rtol=0, atol=0)
+            if k:
+                earlier = clean.clone()
+                earlier[:, model.order[k - 1]] += 1.0
+                assert (model.readouts(earlier, None, steps, encoding, film, graph)[:, k] - base[:, k]).abs().max() > 1e-4
+
+
+def test_generation_fed_the_ground_truth_reproduces_teacher_forcing(lift_random_dataset, make_tiny_argg, training_batch):
+    policy, pre, _, = make_tiny_argg(lift_random_dataset, head="deterministic")
+    policy.eval()
+    batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [0, 15, 50]))
+    forced = policy.teacher_forced(batch)  # (B, K, H)
+    model = policy.model
+    teacher = model.topology.actions_to_nodes(batch[ACTION])
+    with torch.no_grad():
+        generated = policy.sample(_observation(batch), teacher=teacher)
+    nodes = model.order[:7]  # one node per arm entry; the fingers are averaged into the gripper entry
+    torch.testing.assert_close(generated[..., :7].transpose(1, 2), forced[:, :7], rtol=1e-5, atol=1e-5)
+    fingers = forced[:, 7:9].mean(1)
+    torch.testing.assert_close(generated[..., 7], fingers, rtol=1e-5, atol=1e-5)
+    assert nodes.tolist() == list(range(7))
+    # without the teacher the later steps see the generated nodes: same first node, other later ones
+    with torch.no_grad():
+        free = policy.sample(_observation(batch))
+    torch.testing.assert_close(free[..., 0], generated[..., 0])
+
+
+def _count_generator_calls(policy, batch) -> int:
+    calls = []
+    handle = policy.inference_model.generator.register_forward_hook(lambda *args: calls.append(1))
+    try:
+        _chunk(policy, batch)
+    finally:
+        handle.remove()
+    return len(calls)
+
+
+@pytest.mark.parametrize("head", HEADS)
+def test_transport_generates_one_step_per_robot_node(head, tiny_argg_settings):
+    """21 nodes: 18 robot nodes are generated (the 3 object slots are not steps), actions for both arms."""
+    torch.manual_seed(0)
+    spec = get_task_spec("TwoArmTransport")
+    n = spec.num_nodes
+    config = ARGGConfig(**tiny_argg_settings, head=head, graph_topology=spec.to_dict())
+    config.input_features = {
+        OBS_NODE_FEATURES: PolicyFeature(FeatureType.STATE, (n, 7)),
+        OBS_NODE_POSITIONS: PolicyFeature(FeatureType.STATE, (n, 3)),
+    }
+    config.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (spec.action_dim,))}
+    policy = ARGGPolicy(config).eval()
+    obs = {OBS_NODE_FEATURES: torch.randn(2, 2, n, 7), OBS_NODE_POSITIONS: torch.randn(2, 2, n, 3)}
+    assert _count_generator_calls(policy, obs) == 18
+    chunk = _chunk(policy, obs)
+    assert chunk.shape == (2, config.n_action_steps, spec.action_dim) and torch.isfinite(chunk).all()
+    batch = {**obs, ACTION: torch.randn(2, config.horizon, spec.action_dim)}
+    batch["action_is_pad"] = torch.zeros(2, config.horizon, dtype=torch.bool)
+    policy.train()
+    loss, _ = policy.forward(batch)
+    assert torch.isfinite(loss)
+
+
+def test_lift_generates_one_step_per_robot_node(tiny):
+    policy, pre, _, raw = tiny
+    policy.eval()
+    assert _count_generator_calls(policy, _observation(_processed(pre, raw))) == 9
+
+
+def test_pending_nodes_sit_at_their_observed_positions(tiny):
+    """Step 0 generates joint 1 only, yet the geometry of the nodes not generated yet reaches it."""
+    policy, pre, _, raw = tiny
+    policy.eval()
+    batch = _observation(_processed(pre, raw))
+    moved = {k: v.clone() for k, v in batch.items()}
+    moved[OBS_NODE_POSITIONS][:, :, 6] += 0.3  # joint 7, generated at step 6
+    first, second = _chunk(policy, batch)[..., 0], _chunk(policy, moved)[..., 0]
+    assert (first - second).abs().max() > 1e-5
+
+
+def test_actions_are_translation_invariant_and_deterministic(tiny):
+    policy, pre, post, raw = tiny
+    policy.eval()
+    shifted = {k: v.clone() for k, v in raw.items()}
+    shifted[OBS_NODE_POSITIONS] += torch.tensor([0.4, -0.3, 0.2])
+    a = post(_chunk(policy, _observation(_processed(pre, raw))))
+    b = post(_chunk(policy, _observation(_processed(pre, shifted))))
+    torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(a, post(_chunk(policy, _observation(_processed(pre, raw)))), rtol=0, atol=0)
+
+
+def test_save_and_load_give_bit_identical_actions(tiny, tmp_path):
+    policy, pre, post, raw = tiny
+    policy.eval()
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    loaded = ARGGPolicy.from_pretrained(tmp_path).eval()
+    pre2, _ = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
+    assert loaded.config.graph_topology == policy.config.graph_topology
+    a = _chunk(policy, _observation(_processed(pre, raw)))
+    b = _chunk(loaded, _observation(_processed(pre2, raw)))
+    assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("head", HEADS)
+def test_select_action_inpaints_the_executed_action(head, lift_random_dataset, make_tiny_argg, training_batch):
+    """With inpainting, every new chunk's window starts from the action executed last (clamped, not predicted)."""
+    policy, pre, _ = make_tiny_argg(lift_random_dataset, head=head, inpaint_last_action=True)
+    policy.eval()
+    raw = training_batch(lift_random_dataset, policy.config, [0, 10])
+    batch = _processed(pre, raw)
+    executed, seen = [], []
+    original = policy.sample
+
+    def recording_sample(observation, noise=None, known_actions=None, known=None):
+        window = original(observation, noise=noise, known_actions=known_actions, known=known)
+        seen.append((known_actions, known, window))
+        return window
+
+    policy.sample = recording_sample
+    policy.reset()
+    frame = {k: v[:, -1] for k, v in _observation(batch).items()}
+    for _ in range(2 * policy.config.n_action_steps):
+        executed.append(policy.select_action(frame))
+    assert len(seen) == 2 and seen[0][1] is None
+    known_actions, known, window = seen[1]
+    assert known[:, 0].all() and not known[:, 1:].any()
+    torch.testing.assert_close(window[:, 0], executed[policy.config.n_action_steps - 1])
+    # offline, the batch's own executed step is clamped the same way
+    known = policy.known_steps(batch["action_is_pad"])
+    assert known[:, 0].tolist() == [False, True]  # frame 0 has no executed step before it (padded)
+    window = policy.sample(_observation(batch), known_actions=batch[ACTION], known=known)
+    torch.testing.assert_close(window[1, 0], batch[ACTION][1, 0])
+    assert (window[0, 0] - batch[ACTION][0, 0]).abs().max() > 1e-3
+
+
+def test_predict_action_chunk_ignores_the_online_queues(tiny):
+    """An offline chunk depends on its batch only, whatever select_action queued before."""
+    policy, pre, _, raw = tiny
+    policy.eval()
+    batch = _observation(_processed(pre, raw))
+    reference = _chunk(policy, batch)
+    other = {k: v[:, -1] + 0.5 for k, v in batch.items()}
+    policy.reset()
+    for _ in range(3):
+        policy.select_action(other)
+    torch.testing.assert_close(_chunk(policy, batch), reference, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="n_obs_steps=2"):
+        policy.predict_action_chunk({k: v[:, -1:] for k, v in batch.items()})
