@@ -1,13 +1,13 @@
 """``graphdiff-compare``: GraphDDPM and LeRobot's built-in ``diffusion`` policy side by side.
 
 The ``graphdiff-main`` pipeline, run once for the data and twice for training: the same scripted demos and
-LeRobotDataset (train split), GraphDDPM from ``configs/graphddpm_lift.json`` and ``diffusion`` with the
-Diffusion Policy settings used for comparisons (state-only: ``observation.state`` +
-``observation.environment_state``; horizon 16, 8 action steps, 2 observation steps, U-Net 256-512-1024 with a
+LeRobotDataset (train split), GraphDDPM from ``configs/graphddpm_<task>.json`` (the Lift one where the task has
+none) and ``diffusion`` with the Diffusion Policy settings used for comparisons (state-only: ``observation.state``
+and ``observation.environment_state``; horizon 16, 8 action steps, 2 observation steps, U-Net 256-512-1024 with a
 256-d step embedding, MIN_MAX normalization of the environment state too), both for the same number of steps
-with the same batch size, training seed and cached data loading (``graphdiff-train``). Every checkpoint is evaluated by ``lerobot-eval``
-on the same seeded episodes with the same sampler (DDIM-10), and the success rates are printed next to each
-other (and written to ``compare.json``) at
+with the same batch size, training seed and cached data loading (``graphdiff-train``). Every checkpoint is
+evaluated by ``lerobot-eval`` on the same seeded episodes with the same sampler (DDIM-10), and the success rates
+are printed next to each other (and written to ``compare.json``) at
 
 - **equal training steps**: both final checkpoints;
 - **equal training wall-clock**: GraphDDPM's final checkpoint against the last diffusion checkpoint whose
@@ -18,9 +18,14 @@ Training time is measured from the train log, identically for both policies: ler
 step over that window; the time at step ``s`` is the sum of ``log_freq * (updt_s + data_s)`` over the windows
 up to ``s``. It counts the optimisation loop only (first-batch worker start-up included), not process
 start-up, dataset loading or checkpoint writing, so diffusion's frequent checkpoints cost it nothing.
-``log_freq`` divides the checkpoint interval, so every checkpoint's time is known exactly. To bound disk use
-(a diffusion checkpoint is ~0.8 GB with its optimizer state) only two diffusion checkpoints are kept while
-it trains: the newest and the equal-wall-clock candidate.
+``log_freq`` divides the checkpoint interval and the step count (:func:`checkpoint_schedule`), so every
+checkpoint's time is known exactly. To bound disk use (a diffusion checkpoint is ~0.8 GB with its optimizer
+state) at most three diffusion checkpoints are on disk while it trains: the one being written, the newest
+finished one (what ``checkpoints/last`` points at) and the equal-wall-clock candidate; two when it is done.
+
+The summary also counts, per evaluated checkpoint, the episodes that ended with an unstable simulation. The
+output directory is the job's own, with ``graphdiff-main``'s rerun semantics (the data stages are reused,
+training and evaluation rerun, ``--force`` starts over; see :mod:`lerobot_graphdiff.job_dirs`).
 
 Caveat: the equal-wall-clock diffusion checkpoint is an intermediate one of a run scheduled for the full step
 count (its cosine learning rate has not decayed yet), which is what a user stopping that run early gets.
@@ -30,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import re
 import shutil
 import sys
@@ -39,16 +43,18 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
+from lerobot_graphdiff.job_dirs import fresh_stage_dir
 from lerobot_graphdiff.main_job import (
-    DEFAULT_CONFIG,
     EVAL_SAMPLER,
     FULL,
     QUICK,
     PreparedData,
     chunk_latency_ms,
     evaluate_policy,
-    fresh_output_dir,
+    largest_divisor_at_most,
+    open_output_dir,
     prepare_data,
+    resolve_config,
     train_policy,
 )
 
@@ -79,6 +85,7 @@ class ComparisonRow:
     train_steps: int
     train_seconds: float
     success_pc: float
+    unstable_episodes: int  # evaluation episodes that ended with an unstable simulation
     chunk_latency_ms: float
     checkpoint: str
     eval_dir: str
@@ -105,20 +112,45 @@ def diffusion_policy_args(data: PreparedData, quick: bool, num_workers: int, see
     ]
 
 
-def training_clock(log_text: str, log_freq: int) -> dict[int, float]:
-    """Training seconds elapsed at every logged step of a lerobot-train log written with ``log_freq``.
+class TrainingClock:
+    """Training seconds elapsed at every logged step of a lerobot-train log written with ``log_freq``, fed one
+    line at a time (:meth:`feed`), so a hook on a running training never re-reads its log.
 
     Each metrics line holds the window's mean ``updt_s`` and ``data_s`` per step; lines are counted rather
     than their ``step:`` field read, which lerobot rounds (``step:6K``).
     """
-    clock, step, elapsed = {}, 0, 0.0
-    for line in log_text.splitlines():
+
+    def __init__(self, log_freq: int):
+        self.log_freq = log_freq
+        self.seconds: dict[int, float] = {}  # step -> training seconds up to it
+        self._step, self._elapsed = 0, 0.0
+
+    def feed(self, line: str) -> None:
         update, data = _UPDATE_S.search(line), _DATA_S.search(line)
         if update and data:
-            step += log_freq
-            elapsed += log_freq * (float(update[1]) + float(data[1]))
-            clock[step] = elapsed
-    return clock
+            self._step += self.log_freq
+            self._elapsed += self.log_freq * (float(update[1]) + float(data[1]))
+            self.seconds[self._step] = self._elapsed
+
+
+def training_clock(log_text: str, log_freq: int) -> dict[int, float]:
+    """:class:`TrainingClock`'s ``seconds`` for a whole log."""
+    clock = TrainingClock(log_freq)
+    for line in log_text.splitlines():
+        clock.feed(line)
+    return clock.seconds
+
+
+def checkpoint_schedule(steps: int, checkpoints: int) -> tuple[int, int]:
+    """``(save_freq, log_freq)`` for about ``checkpoints`` checkpoints over ``steps`` training steps.
+
+    ``log_freq`` divides ``steps`` and ``save_freq`` (every checkpoint's time is then a logged one) and is the
+    largest such divisor up to the checkpoint interval and ``steps // 20`` (the default log interval); it is
+    small only when ``steps`` has no divisor near the interval (a prime step count, say).
+    """
+    interval = max(1, steps // max(1, checkpoints))
+    log_freq = largest_divisor_at_most(steps, min(interval, max(1, steps // 20)))
+    return max(1, round(interval / log_freq)) * log_freq, log_freq
 
 
 def equal_time_step(clock: dict[int, float], checkpoint_steps: list[int], budget_s: float) -> int:
@@ -134,24 +166,38 @@ def checkpoint_steps(train_dir: Path) -> list[int]:
 
 
 class CheckpointPruner:
-    """``on_line`` hook of a training run: when a checkpoint starts, delete the finished ones that are neither
-    the equal-wall-clock candidate for ``budget_s`` nor the newest."""
+    """``on_line`` hook of a training run logging every ``log_freq`` steps: when a checkpoint starts, delete the
+    finished ones that are neither the equal-wall-clock candidate for ``budget_s`` nor the one
+    ``checkpoints/last`` points at (the newest finished one: what a resume needs while the new one is being
+    written). Call :meth:`prune` with the final step once training has ended, to drop the one before it.
+    """
 
-    def __init__(self, train_dir: Path, log: Path, log_freq: int, budget_s: float):
-        self.train_dir, self.log, self.log_freq, self.budget_s = train_dir, log, log_freq, budget_s
+    def __init__(self, train_dir: Path, log_freq: int, budget_s: float):
+        self.train_dir, self.budget_s = train_dir, budget_s
+        self.clock = TrainingClock(log_freq)
 
     def __call__(self, line: str) -> None:
+        self.clock.feed(line)
         match = _CHECKPOINT.search(line)
-        if not match:
-            return
-        newest = int(match[1])
-        clock = training_clock(self.log.read_text(), self.log_freq)
+        if match:
+            self.prune(int(match[1]))
+
+    def prune(self, newest: int) -> None:
+        """Delete the checkpoints before step ``newest`` that are neither the candidate nor ``last``'s."""
+        clock = self.clock.seconds
         finished = [s for s in checkpoint_steps(self.train_dir) if s < newest]
         timed = [s for s in [*finished, newest] if s in clock]
-        keep = {newest, equal_time_step(clock, timed, self.budget_s)} if timed else {newest}
+        keep = {newest, *self._last()}
+        if timed:
+            keep.add(equal_time_step(clock, timed, self.budget_s))
         for step in finished:
             if step not in keep:
                 shutil.rmtree(checkpoint_dir(self.train_dir, step), ignore_errors=True)
+
+    def _last(self) -> set[int]:
+        last = self.train_dir / "checkpoints" / "last"
+        target = last.resolve() if last.exists() else None
+        return {int(target.name)} if target is not None and target.name.isdigit() else set()
 
 
 def checkpoint_dir(train_dir: Path, step: int) -> Path:
@@ -162,32 +208,32 @@ def checkpoint_dir(train_dir: Path, step: int) -> Path:
     return matches[0]
 
 
-def _largest_divisor_at_most(n: int, limit: int) -> int:
-    return max(d for d in range(1, max(1, limit) + 1) if n % d == 0)
-
-
 def _duration(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.1f} s"
 
 
 def format_table(rows: list[ComparisonRow]) -> str:
     """The comparison as a fixed-width text table."""
-    lines = [f"{'policy':<32}{'train steps':>12}{'train time':>13}{'success %':>11}{'chunk latency':>16}"]
+    lines = [
+        f"{'policy':<32}{'train steps':>12}{'train time':>13}{'success %':>11}{'unstable':>10}{'chunk latency':>16}"
+    ]
     for row in rows:
         name = row.policy if row.comparison == "reference" else f"{row.policy} ({row.comparison})"
         lines.append(
             f"{name:<32}{row.train_steps:>12}{_duration(row.train_seconds):>13}{row.success_pc:>11.1f}"
-            f"{row.chunk_latency_ms:>13.1f} ms"
+            f"{row.unstable_episodes:>10}{row.chunk_latency_ms:>13.1f} ms"
         )
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-compare", description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="Lift", choices=COMPARE_TASKS)
     parser.add_argument("--output-dir", type=Path, default=None, help="default: outputs/compare/<task>")
     parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes; the numbers mean nothing")
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="GraphDDPM lerobot-train JSON config")
+    parser.add_argument(
+        "--config", type=Path, default=None, help="GraphDDPM train config (default: configs/graphddpm_<task>.json)"
+    )
     parser.add_argument("--train-steps", type=int, default=None, help="for both policies")
     parser.add_argument("--num-demos", type=int, default=None)
     parser.add_argument("--eval-episodes", type=int, default=None)
@@ -201,14 +247,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--diffusion-checkpoints", type=int, default=120, help="diffusion checkpoints over its run (time resolution)"
     )
+    parser.add_argument(
+        "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     size = QUICK if args.quick else FULL
     num_demos = args.num_demos or size.num_demos
     steps = args.train_steps or size.train_steps
     episodes = args.eval_episodes or size.eval_episodes
-    out = fresh_output_dir(args.output_dir or Path("outputs/compare") / args.task.lower())
+    config = resolve_config(parser, args.config, "graphddpm", args.task)
+    out_arg = args.output_dir or Path("outputs/compare") / args.task.lower()
+    out = open_output_dir(parser, out_arg, "graphdiff-compare", args.force)
     logs = out / "logs"
-    train_config = json.loads(args.config.read_text())
+    train_config = json.loads(config.read_text())
     # Both policies train through graphdiff-train (items cached in memory: no loader workers) with GraphDDPM's
     # training seed.
     num_workers = 0
@@ -218,25 +274,29 @@ def main(argv: list[str] | None = None) -> int:
     data = prepare_data(args.task, num_demos, out, num_stages=5)
 
     print(f"[3/5] training GraphDDPM for {steps} steps (log: {logs / 'train_graphddpm.log'})", flush=True)
-    graph_log_freq = _largest_divisor_at_most(steps, steps // 20)
+    graph_log_freq = largest_divisor_at_most(steps, steps // 20)
+    fresh_stage_dir(out, out / "train")
     graph_checkpoint = train_policy(
         data,
         out / "train" / "graphddpm",
         logs / "train_graphddpm.log",
         steps=steps,
         batch_size=size.batch_size,
-        policy_args=[f"--config_path={args.config}", *size.policy_overrides, f"--num_workers={num_workers}", *warmup],
+        policy_args=[f"--config_path={config}", *size.policy_overrides, f"--num_workers={num_workers}", *warmup],
         log_freq=graph_log_freq,
     )
     graph_seconds = training_clock((logs / "train_graphddpm.log").read_text(), graph_log_freq)[steps]
 
-    save_freq = max(1, steps // args.diffusion_checkpoints)
-    diffusion_log_freq = math.gcd(save_freq, steps)
+    save_freq, diffusion_log_freq = checkpoint_schedule(steps, args.diffusion_checkpoints)
     diffusion_dir, diffusion_log = out / "train" / "diffusion", logs / "train_diffusion.log"
     print(
-        f"[4/5] training diffusion for {steps} steps, a checkpoint every {save_freq} (log: {diffusion_log})",
+        f"[4/5] training diffusion for {steps} steps, a checkpoint every {save_freq}, logged every "
+        f"{diffusion_log_freq} (log: {diffusion_log})",
         flush=True,
     )
+    if 10 * diffusion_log_freq < save_freq:
+        print(f"  note: {steps} steps have no divisor near {save_freq}: a rounder --train-steps logs less often")
+    pruner = CheckpointPruner(diffusion_dir, diffusion_log_freq, graph_seconds)
     diffusion_final = train_policy(
         data,
         diffusion_dir,
@@ -246,14 +306,16 @@ def main(argv: list[str] | None = None) -> int:
         policy_args=[*diffusion_policy_args(data, args.quick, num_workers, train_config["seed"]), *warmup],
         save_freq=save_freq,
         log_freq=diffusion_log_freq,
-        on_line=CheckpointPruner(diffusion_dir, diffusion_log, diffusion_log_freq, graph_seconds),
+        on_line=pruner,
     )
-    diffusion_clock = training_clock(diffusion_log.read_text(), diffusion_log_freq)
+    pruner.prune(steps)  # `last` points at the final checkpoint now: the one before it can go
+    diffusion_clock = pruner.clock.seconds
     same_time_step = equal_time_step(diffusion_clock, checkpoint_steps(diffusion_dir), graph_seconds)
     if diffusion_clock[same_time_step] > graph_seconds:
         print(f"  note: diffusion's first checkpoint already took longer than GraphDDPM's {graph_seconds:.0f} s")
 
     print(f"[5/5] evaluating {episodes} seeded episodes per checkpoint (seed {args.seed})", flush=True)
+    fresh_stage_dir(out, out / "eval")
     candidates = [
         ("GraphDDPM", "reference", steps, graph_seconds, graph_checkpoint, "graphddpm"),
         ("Diffusion", "equal steps", steps, diffusion_clock[steps], diffusion_final, "diffusion_equal_steps"),
@@ -271,6 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     rows, latencies = [], {}
     for policy, comparison, train_steps, seconds, checkpoint, name in candidates:
+        print(f"  {policy} ({comparison}): log {logs / f'eval_{name}.log'}", flush=True)
         info = evaluate_policy(
             checkpoint,
             args.task,
@@ -290,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
                 train_steps,
                 seconds,
                 info["pc_success"],
+                info["unstable_episodes"],
                 latencies[policy],
                 str(checkpoint),
                 str(out / "eval" / name),
@@ -315,6 +379,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n== graphdiff-compare summary: {args.task} ({'quick smoke test' if args.quick else 'full run'}) ==")
     print(f"{episodes} eval episodes (seed {args.seed}), DDIM-10, {len(data.train_episodes)} training episodes")
     print(format_table(rows))
+    print("unstable: evaluation episodes that ended with an unstable simulation (counted as failures)")
     print(f"json                 {out / 'compare.json'}")
     print(f"total                {(time.perf_counter() - start) / 60:.1f} min")
     return 0

@@ -1,9 +1,14 @@
 """``graphdiff-main``: the whole pipeline in one command, from nothing to a measured success rate.
 
-scripted Lift demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``graphdiff-train`` (LeRobot's
-train loop with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite``, then a summary: success rate, inference
-latency per action chunk, where the dataset, checkpoint and videos are. ``--quick`` shrinks every stage to a
-smoke test (what the test suite runs); its success rate means nothing.
+scripted demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``graphdiff-train`` (LeRobot's train loop
+with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite``, then a summary: success rate,
+episodes that ended with an unstable simulation, inference latency per action chunk, where the dataset,
+checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test suite runs); its
+success rate means nothing.
+
+The output directory is the job's own (see :mod:`lerobot_graphdiff.job_dirs`): a rerun reuses the demos and the
+dataset when their inputs did not change and always retrains and re-evaluates; ``--force`` starts over. The
+console shows each stage, its log and the summary; the exact commands are at the top of the stage logs.
 
 The stages are functions (:func:`prepare_data`, :func:`train_policy`, :func:`evaluate_policy`,
 :func:`chunk_latency_ms`) that ``graphdiff-compare`` reuses for other policies.
@@ -12,23 +17,46 @@ The stages are functions (:func:`prepare_data`, :func:`train_policy`, :func:`eva
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
-import shutil
+import re
+import shlex
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from lerobot_graphdiff.graph.spec import TASKS
+from lerobot_graphdiff.job_dirs import JobDirError, code_fingerprint, fresh_stage_dir, open_job_dir, reuse_or_build
 
 if TYPE_CHECKING:
     from conversion.convert import ConversionReport
     from conversion.generate_demos import GenerationReport
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIG = REPO_ROOT / "configs" / "graphddpm_lift.json"
+# Found from this file, not the current directory (an editable install keeps the repository's configs/).
+CONFIG_DIR = REPO_ROOT / "configs"
+POLICIES = {"graphddpm": "GraphDDPM", "argg": "ARGG"}  # --policy -> the name the job prints
+FALLBACK_TASK = "Lift"  # every policy has a Lift config; other tasks use it until they have their own
+DEMO_SEED = 0
+DEMO_STYLE = "ph"
+# The code each data stage runs: a change in it (or a new version of these libraries) makes a rerun rebuild the
+# stage. The demos come from the scripted experts and the robomimic writer; the dataset from all of conversion/.
+DEMO_CODE = (
+    "conversion/generate_demos.py",
+    "conversion/experts",
+    "conversion/robomimic_layout.py",
+    "lerobot_graphdiff/sim",
+)
+DATASET_CODE = ("conversion", "lerobot_graphdiff/graph", "lerobot_graphdiff/sim")
+DATA_LIBRARIES = ("lerobot", "robosuite", "mujoco")
+
+# What RobosuiteGraphEnv logs (once: the episode then ends and its env is frozen) when a simulation goes unstable.
+UNSTABLE_LINE = re.compile(r"simulation unstable at step \d+")
 
 # The sampler every evaluation and latency figure uses (policies train with DDPM-100): same for every policy.
 EVAL_SAMPLER = {"noise_scheduler_type": "DDIM", "num_inference_steps": 10}
@@ -90,13 +118,41 @@ def cli(name: str) -> str:
     return str(Path(sys.executable).parent / name)
 
 
+def default_config(policy: str, task: str, config_dir: Path | None = None) -> Path:
+    """``<config_dir>/<policy>_<task lower-case>.json`` (default :data:`CONFIG_DIR`), or the policy's Lift config
+    (saying so) where the task has no config of its own; FileNotFoundError naming both paths where neither exists."""
+    config_dir = config_dir or CONFIG_DIR
+    own = config_dir / f"{policy}_{task.lower()}.json"
+    if own.is_file():
+        return own
+    fallback = config_dir / f"{policy}_{FALLBACK_TASK.lower()}.json"
+    if not fallback.is_file():
+        raise FileNotFoundError(
+            f"no lerobot-train config for --policy {policy}: neither {own} nor {fallback} exists; pass --config"
+        )
+    print(f"note: {own} does not exist: {task} trains with the {FALLBACK_TASK} config {fallback}", flush=True)
+    return fallback
+
+
+def check_config_policy(config: Path, policy: str) -> None:
+    """ValueError unless ``config`` is a readable lerobot-train JSON config of policy type ``policy``."""
+    try:
+        kind = json.loads(config.read_text())["policy"]["type"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--config {config}: not a readable lerobot-train JSON config with a policy.type ({err})")
+    if kind != policy:
+        raise ValueError(f"--config {config} trains policy type {kind!r}, not --policy {policy}: pass --policy {kind}")
+
+
 def run_stage(cmd: list[str], log: Path, on_line: Callable[[str], None] | None = None) -> None:
     """Run a stage, teeing its output to a log file; a failure stops the job with the log's tail.
 
-    ``on_line`` is called with every output line after it has been written (and flushed) to ``log``.
+    The exact command (shell-quoted) is the log's first line; the console shows only the output lines worth
+    reading. ``on_line`` is called with every output line after it has been written (and flushed) to ``log``.
     """
-    print(f"$ {' '.join(cmd)}", flush=True)
     with open(log, "w") as out:
+        out.write(f"$ {shlex.join(cmd)}\n\n")
+        out.flush()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
         assert proc.stdout is not None
         for line in proc.stdout:
@@ -109,7 +165,7 @@ def run_stage(cmd: list[str], log: Path, on_line: Callable[[str], None] | None =
         proc.wait()
     if proc.returncode != 0:
         tail = log.read_text().splitlines()[-30:]
-        raise SystemExit(f"stage failed ({proc.returncode}): {' '.join(cmd[:2])}; log {log}\n" + "\n".join(tail))
+        raise SystemExit(f"stage failed ({proc.returncode}): {Path(cmd[0]).name}; log {log}\n" + "\n".join(tail))
 
 
 def _worth_showing(line: str) -> bool:
@@ -118,40 +174,89 @@ def _worth_showing(line: str) -> bool:
     return any(k in line for k in keys)
 
 
-def generate_demo_file(task: str, num_demos: int, out: Path) -> GenerationReport:
-    """``num_demos`` scripted demos (seed 0) in robomimic's layout at ``out/demos/<task>_ph.hdf5``."""
-    from conversion.generate_demos import generate_demos
+def generate_demo_file(task: str, num_demos: int, out: Path) -> tuple[GenerationReport, bool]:
+    """``num_demos`` scripted demos (seed :data:`DEMO_SEED`) in robomimic's layout at ``out/demos/<task>_ph.hdf5``,
+    reused from an earlier run of the job in ``out`` with the same task, number of demos and seed; returns
+    ``(report, reused)``."""
+    from conversion.generate_demos import GenerationReport, generate_demos
 
-    return generate_demos(task, num_demos, out / "demos" / f"{task.lower()}_ph.hdf5", seed=0)
+    target = out / "demos" / f"{task.lower()}_{DEMO_STYLE}.hdf5"
+
+    def build(partial: Path) -> dict:
+        report = generate_demos(task, num_demos, partial, seed=DEMO_SEED, style=DEMO_STYLE)
+        return {**asdict(report), "output": str(target)}
+
+    def decode(result: dict) -> GenerationReport:
+        return GenerationReport(**{**result, "output": Path(result["output"])})
+
+    inputs = {"task": task, "num_demos": num_demos, "seed": DEMO_SEED, "style": DEMO_STYLE}
+    inputs["code"] = data_code(DEMO_CODE)
+    return reuse_or_build(out, "demos", target, inputs, build, decode)
 
 
-def convert_demos(generation: GenerationReport, out: Path) -> PreparedData:
-    """Convert the demo file (with open-loop verification) into a LeRobotDataset at ``out/dataset``."""
-    from conversion.convert import convert_robomimic_file
+def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData, bool]:
+    """Convert the demo file (with open-loop verification) into a LeRobotDataset at ``out/dataset``, reused from an
+    earlier run of the job in ``out`` that converted the same demo file (by content); returns ``(data, reused)``."""
+    from conversion.convert import ConversionReport, convert_robomimic_file
     from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
 
     dataset_root = out / "dataset"
     repo_id = f"local/{generation.task.lower()}"
-    conversion = convert_robomimic_file(generation.output, dataset_root, repo_id=repo_id, verify=True)
-    return PreparedData(
+
+    def build(partial: Path) -> dict:
+        report = convert_robomimic_file(generation.output, partial, repo_id=repo_id, verify=True)
+        return {**asdict(report), "output": str(dataset_root)}
+
+    demo_file = Path(generation.output)
+    inputs = {
+        "demos": str(demo_file),
+        "demos_sha256": file_sha256(demo_file),
+        "repo_id": repo_id,
+        "verify": True,
+        "code": data_code(DATASET_CODE),
+    }
+    conversion, reused = reuse_or_build(out, "dataset", dataset_root, inputs, build, lambda r: ConversionReport(**r))
+    data = PreparedData(
         task=generation.task,
-        demo_file=Path(generation.output),
+        demo_file=demo_file,
         dataset_root=dataset_root,
         repo_id=repo_id,
         train_episodes=episodes_in_mask(dataset_root, "train"),
         generation=generation,
         conversion=conversion,
     )
+    return data, reused
+
+
+def data_code(paths: Sequence[str]) -> str:
+    """:func:`~lerobot_graphdiff.job_dirs.code_fingerprint` of ``paths`` (relative to the repository) and
+    :data:`DATA_LIBRARIES`."""
+    return code_fingerprint([REPO_ROOT / path for path in paths], DATA_LIBRARIES)
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's content."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def prepare_data(task: str, num_demos: int, out: Path, num_stages: int = 4) -> PreparedData:
-    """Both data stages, printing what each produced as stages 1 and 2 of ``num_stages``."""
+    """Both data stages in the job directory ``out`` (each reused where its inputs did not change), printing what
+    each produced as stages 1 and 2 of ``num_stages``."""
     print(f"[1/{num_stages}] {num_demos} scripted {task} demos", flush=True)
-    generation = generate_demo_file(task, num_demos, out)
-    print("  " + generation.summary().replace("\n", "\n  "), flush=True)
+    generation, reused = generate_demo_file(task, num_demos, out)
+    if reused:
+        print(f"  reused {generation.output} (an earlier run made it with the same task, demos and seed)", flush=True)
+    else:
+        print("  " + generation.summary().replace("\n", "\n  "), flush=True)
     print(f"[2/{num_stages}] converting to a LeRobotDataset (with open-loop verification)", flush=True)
-    data = convert_demos(generation, out)
+    data, reused = convert_demos(generation, out)
     conv = data.conversion
+    if reused:
+        print(f"  reused {data.dataset_root} (an earlier run converted the same demo file)", flush=True)
     print(
         f"  {conv.num_episodes} episodes, {conv.num_frames} frames at {data.dataset_root}; "
         f"open-loop replay {100 * conv.verify['success_rate']:.0f} % success",
@@ -211,14 +316,21 @@ def evaluate_policy(
     episode_length: int | None = None,
 ) -> dict:
     """``lerobot-eval`` of ``checkpoint`` in the robosuite env with :data:`EVAL_SAMPLER`; returns
-    ``eval_info.json``'s ``overall`` entry (``pc_success``, ``eval_s``, ...). Videos go to ``eval_dir/videos``."""
+    ``eval_info.json``'s ``overall`` entry (``pc_success``, ``eval_s``, ...) plus ``unstable_episodes``, the
+    episodes that ended with an unstable simulation (:func:`count_unstable_episodes`). Videos go to
+    ``eval_dir/videos``.
+
+    The eval batch is the largest divisor of ``episodes`` up to ``batch_size``: lerobot-eval then runs exactly
+    ``episodes`` episodes (no padded last batch whose extra episodes it drops), so every unstable line in the
+    log belongs to a counted episode.
+    """
     cmd = [
         cli("lerobot-eval"),
         f"--policy.path={checkpoint}",
         "--env.type=robosuite",
         f"--env.task={task}",
         f"--eval.n_episodes={episodes}",
-        f"--eval.batch_size={min(batch_size, episodes)}",
+        f"--eval.batch_size={largest_divisor_at_most(episodes, batch_size)}",
         "--eval.use_async_envs=false",
         f"--seed={seed}",
         "--policy.device=cpu",
@@ -228,7 +340,23 @@ def evaluate_policy(
     if episode_length:
         cmd.append(f"--env.episode_length={episode_length}")
     run_stage(cmd, log)
-    return json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+    overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+    return {**overall, "unstable_episodes": count_unstable_episodes(log.read_text())}
+
+
+def count_unstable_episodes(eval_log: str) -> int:
+    """Episodes of a lerobot-eval log that ended with an unstable simulation.
+
+    The env logs :data:`UNSTABLE_LINE` once per such episode (the episode ends and LeRobot freezes its env), and
+    lerobot-eval's ``eval_info.json`` does not carry the env's ``info["sim_unstable"]``: the log is the record.
+    Exact when lerobot-eval ran no more episodes than it reports (see :func:`evaluate_policy`).
+    """
+    return sum(1 for line in eval_log.splitlines() if UNSTABLE_LINE.search(line))
+
+
+def largest_divisor_at_most(n: int, limit: int) -> int:
+    """The largest divisor of ``n`` that is at most ``limit`` (1 if ``limit`` < 1)."""
+    return max(d for d in range(1, max(1, min(n, limit)) + 1) if n % d == 0)
 
 
 def chunk_latency_ms(checkpoint: Path, repeats: int = 10) -> float:
@@ -257,47 +385,68 @@ def chunk_latency_ms(checkpoint: Path, repeats: int = 10) -> float:
     return 1000 * sorted(times[1:])[len(times[1:]) // 2]
 
 
-def fresh_output_dir(path: Path) -> Path:
-    """``path`` resolved, emptied, with a ``logs`` folder."""
-    out = path.resolve()
-    if out.exists():
-        shutil.rmtree(out)
-    (out / "logs").mkdir(parents=True)
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-main", description=__doc__.split("\n\n")[0])
     parser.add_argument("--output-dir", type=Path, default=Path("outputs/main"))
-    parser.add_argument("--task", default="Lift")
+    parser.add_argument("--policy", choices=tuple(POLICIES), default="graphddpm")
+    parser.add_argument("--task", choices=TASKS, default="Lift")
     parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes (seconds, not minutes)")
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="lerobot-train JSON config")
+    parser.add_argument(
+        "--config", type=Path, default=None, help="lerobot-train JSON config (default: configs/<policy>_<task>.json)"
+    )
     parser.add_argument("--train-steps", type=int, default=None)
     parser.add_argument("--num-demos", type=int, default=None)
     parser.add_argument("--eval-episodes", type=int, default=None)
     parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
+    parser.add_argument(
+        "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
+    )
+    return parser
+
+
+def resolve_config(parser: argparse.ArgumentParser, config: Path | None, policy: str, task: str) -> Path:
+    """``config`` (default :func:`default_config`) checked to train ``policy``; a bad one exits via ``parser``."""
+    try:
+        config = config or default_config(policy, task)
+        check_config_policy(config, policy)
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
+    return config
+
+
+def open_output_dir(parser: argparse.ArgumentParser, path: Path, tool: str, force: bool) -> Path:
+    """:func:`~lerobot_graphdiff.job_dirs.open_job_dir`, a refused directory exiting via ``parser``."""
+    try:
+        return open_job_dir(path, tool, force=force)
+    except JobDirError as err:
+        parser.error(str(err))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     size = QUICK if args.quick else FULL
     num_demos = args.num_demos or size.num_demos
     steps = args.train_steps or size.train_steps
     episodes = args.eval_episodes or size.eval_episodes
-    out = fresh_output_dir(args.output_dir)
+    config = resolve_config(parser, args.config, args.policy, args.task)
+    out = open_output_dir(parser, args.output_dir, "graphdiff-main", args.force)
     start = time.perf_counter()
 
     data = prepare_data(args.task, num_demos, out)
 
-    print(f"[3/4] training GraphDDPM for {steps} steps (log: {out / 'logs' / 'train.log'})", flush=True)
+    print(f"[3/4] training {POLICIES[args.policy]} for {steps} steps (log: {out / 'logs' / 'train.log'})", flush=True)
     checkpoint = train_policy(
         data,
-        out / "train",
+        fresh_stage_dir(out, out / "train"),
         out / "logs" / "train.log",
         steps=steps,
         batch_size=size.batch_size,
-        policy_args=[f"--config_path={args.config}", *size.policy_overrides],
+        policy_args=[f"--config_path={config}", *size.policy_overrides],
     )
 
     print(f"[4/4] evaluating {episodes} episodes in simulation (log: {out / 'logs' / 'eval.log'})", flush=True)
-    eval_dir = out / "eval"
+    eval_dir = fresh_stage_dir(out, out / "eval")
     info = evaluate_policy(
         checkpoint,
         args.task,
@@ -312,6 +461,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print("\n== graphdiff-main summary ==")
     print(f"task                 {args.task} ({'quick smoke test' if args.quick else 'full run'})")
+    print(f"policy               {POLICIES[args.policy]} ({config})")
     gen = data.generation
     print(
         f"demos                {data.demo_file} ({gen.num_demos} demos, expert success {100 * gen.success_rate:.0f} %)"
@@ -319,9 +469,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"dataset              {data.dataset_root}")
     print(f"checkpoint           {checkpoint}")
     print(f"success rate         {info['pc_success']:.1f} % over {episodes} episodes (seed {args.seed})")
+    print(
+        f"unstable simulations {info['unstable_episodes']} of {episodes} episodes ended with an unstable simulation "
+        "(counted as failures)"
+    )
     print(f"inference latency    {latency:.1f} ms per action chunk (CPU, DDIM-10)")
     print(f"eval time            {info['eval_s']:.0f} s ({60 * episodes / max(info['eval_s'], 1e-9):.1f} episodes/min)")
     print(f"videos               {eval_dir / 'videos'}")
+    print(f"logs                 {out / 'logs'} (each starts with the exact command)")
     print(f"total                {(time.perf_counter() - start) / 60:.1f} min")
     return 0
 

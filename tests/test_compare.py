@@ -8,7 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_graphdiff.compare import checkpoint_steps, equal_time_step, training_clock
+from lerobot_graphdiff.compare import (
+    CheckpointPruner,
+    ComparisonRow,
+    checkpoint_schedule,
+    checkpoint_steps,
+    equal_time_step,
+    format_table,
+    training_clock,
+)
 
 # Two metrics lines in lerobot-train 0.6.1's format (log_freq 500); the step field is rounded ("1K").
 LOG = (
@@ -33,6 +41,60 @@ def test_equal_time_step_is_the_last_checkpoint_within_the_budget():
     assert equal_time_step(clock, [100, 200, 300], budget_s=10.0) == 100  # none fits: the first one
 
 
+@pytest.mark.parametrize(
+    "steps, checkpoints, expected",
+    [
+        (20000, 120, (160, 160)),
+        (20000, 150, (125, 125)),
+        (20000, 10, (2000, 1000)),
+        (5000, 120, (40, 40)),
+        (4, 120, (1, 1)),
+    ],
+)
+def test_checkpoint_schedule_times_every_checkpoint_without_logging_every_step(steps, checkpoints, expected):
+    """gcd(save_freq, steps) gave log_freq 2 for 20000 steps and 120 checkpoints (1 for 150): a log line a step."""
+    save_freq, log_freq = checkpoint_schedule(steps, checkpoints)
+    assert (save_freq, log_freq) == expected
+    assert steps % log_freq == 0 and save_freq % log_freq == 0  # every checkpoint (and the last step) is logged
+
+
+def _metrics_line(update_s: float) -> str:
+    return f"INFO 2026-12-12 07:50:23 ot_train.py:641 step:1 loss:0.07 updt_s:{update_s:.3f} data_s:0.000"
+
+
+def _finish_checkpoint(train_dir: Path, step: int) -> None:
+    """What lerobot-train does after logging "Checkpoint policy after step N": write it, then point `last` at it."""
+    root = train_dir / "checkpoints"
+    (root / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+    last = root / "last"
+    if last.is_symlink():
+        last.unlink()
+    last.symlink_to(f"{step:06d}")
+
+
+def test_the_pruner_keeps_what_last_points_at_and_never_rereads_the_log(tmp_path, monkeypatch):
+    pruner = CheckpointPruner(tmp_path, log_freq=1, budget_s=1.5)  # each step takes 1 s: step 1 is the candidate
+    with monkeypatch.context() as patch:
+        patch.setattr(Path, "read_text", lambda *a, **k: pytest.fail("the pruner re-read a file"))
+        for step in (1, 2, 3, 4):
+            pruner(_metrics_line(1.0))
+            pruner(f"INFO 2026-12-12 07:50:23 ot_train.py:687 Checkpoint policy after step {step}")
+            last = tmp_path / "checkpoints" / "last"
+            assert step == 1 or last.resolve().is_dir(), f"`last` points at a deleted checkpoint at step {step}"
+            _finish_checkpoint(tmp_path, step)
+        assert checkpoint_steps(tmp_path) == [1, 3, 4]  # the candidate, the one before the newest, the newest
+        pruner.prune(4)
+    assert checkpoint_steps(tmp_path) == [1, 4]
+    assert pruner.clock.seconds == pytest.approx({1: 1.0, 2: 2.0, 3: 3.0, 4: 4.0})
+
+
+def test_the_table_counts_unstable_episodes():
+    row = ComparisonRow("GraphDDPM", "reference", 100, 12.0, 50.0, 3, 20.0, "ckpt", "eval")
+    header, line = format_table([row]).splitlines()
+    assert re.search(r"success %\s+unstable\s+chunk latency", header)
+    assert re.search(r"^GraphDDPM\s+100\s+12.0 s\s+50.0\s+3\s+20.0 ms$", line)
+
+
 @pytest.mark.slow
 def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_path):
     out = tmp_path / "compare"
@@ -52,7 +114,7 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     table = proc.stdout.split("== graphdiff-compare summary")[-1]
     for name in ("GraphDDPM", r"Diffusion \(equal steps\)", r"Diffusion \(equal wall-clock\)"):
-        assert re.search(rf"^{name}\s+\d+\s+[\d.]+ (s|min)\s+[\d.]+\s+[\d.]+ ms$", table, re.M), table
+        assert re.search(rf"^{name}\s+\d+\s+[\d.]+ (s|min)\s+[\d.]+\s+[0-2]\s+[\d.]+ ms$", table, re.M), table
 
     summary = json.loads((out / "compare.json").read_text())
     rows = {row["comparison"]: row for row in summary["rows"]}
@@ -63,6 +125,7 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
     for row in summary["rows"]:
         assert json.loads((Path(row["eval_dir"]) / "eval_info.json").read_text())["overall"]["n_episodes"] == 2
         assert 0.0 <= row["success_pc"] <= 100.0 and row["chunk_latency_ms"] > 0
+        assert 0 <= row["unstable_episodes"] <= 2
 
     # The times are the train logs' own (log_freq 1 here), and the wall-clock pick respects GraphDDPM's time.
     graph_clock = training_clock((out / "logs" / "train_graphddpm.log").read_text(), log_freq=1)

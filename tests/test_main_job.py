@@ -1,27 +1,251 @@
-"""The README's main job, at smoke-test size: demos -> dataset -> lerobot-train -> lerobot-eval -> summary."""
+"""The README's main job: its output directory, reusable data stages, config choice, console and summary, and the
+whole pipeline at smoke-test size (demos -> dataset -> lerobot-train -> lerobot-eval -> summary)."""
 
+import json
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from lerobot_graphdiff import main_job
+from lerobot_graphdiff.job_dirs import open_job_dir, record_path
+from lerobot_graphdiff.main_job import (
+    CONFIG_DIR,
+    PreparedData,
+    count_unstable_episodes,
+    default_config,
+    evaluate_policy,
+    prepare_data,
+    run_stage,
+    train_policy,
+)
+
+GRAPHDIFF_MAIN = str(Path(sys.executable).parent / "graphdiff-main")
+
+
+class _Stop(Exception):
+    """Raised by a stubbed stage: the test has seen what it wanted before any real work."""
+
+
+def _snapshot(root: Path) -> dict:
+    return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else None for p in sorted(root.rglob("*"))}
+
+
+def _stop(*args, **kwargs):
+    raise _Stop
+
+
+@pytest.mark.parametrize("as_cwd", [False, True])
+def test_main_refuses_a_foreign_output_dir_and_leaves_it_untouched(tmp_path, monkeypatch, capsys, as_cwd):
+    home = tmp_path / "home"
+    (home / ".ssh").mkdir(parents=True)
+    (home / ".ssh" / "id_ed25519").write_text("secret")
+    (home / "thesis.tex").write_text("years of work")
+    before = _snapshot(tmp_path)
+    monkeypatch.setattr(main_job, "prepare_data", _stop)  # the old code wiped the directory before this stage
+    if as_cwd:
+        monkeypatch.chdir(home)
+    for force in ([], ["--force"]):
+        with pytest.raises(SystemExit) as exit_:
+            main_job.main(["--quick", "--output-dir", "." if as_cwd else str(home), *force])
+        assert exit_.value.code == 2
+        assert "refusing to use or delete it" in capsys.readouterr().err
+    assert _snapshot(tmp_path) == before
+
+
+def test_default_config_is_found_from_any_current_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    config = default_config("graphddpm", "Lift")
+    assert config == Path(main_job.__file__).resolve().parent.parent / "configs" / "graphddpm_lift.json"
+    assert config.is_file() and json.loads(config.read_text())["policy"]["type"] == "graphddpm"
+
+
+def _write_config(directory: Path, name: str, policy_type: str) -> Path:
+    path = directory / name
+    path.write_text(json.dumps({"policy": {"type": policy_type}}))
+    return path
+
+
+def test_a_task_without_its_own_config_falls_back_to_the_lift_config_and_says_so(tmp_path, capsys):
+    lift = _write_config(tmp_path, "graphddpm_lift.json", "graphddpm")
+    transport = _write_config(tmp_path, "graphddpm_twoarmtransport.json", "graphddpm")
+    assert default_config("graphddpm", "TwoArmTransport", tmp_path) == transport
+    assert "note" not in capsys.readouterr().out
+    assert default_config("graphddpm", "NutAssemblySquare", tmp_path) == lift
+    assert f"NutAssemblySquare trains with the Lift config {lift}" in capsys.readouterr().out
+    with pytest.raises(FileNotFoundError, match="pass --config"):
+        default_config("argg", "Lift", tmp_path)
+
+
+@pytest.fixture
+def captured_training(tmp_path, monkeypatch):
+    """main() up to its training stage, with stub configs and data: the train_policy kwargs it was called with."""
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    _write_config(configs, "graphddpm_lift.json", "graphddpm")
+    _write_config(configs, "argg_lift.json", "argg")
+    monkeypatch.setattr(main_job, "CONFIG_DIR", configs)
+    monkeypatch.setattr(main_job, "prepare_data", lambda *args, **kwargs: None)
+    calls = []
+
+    def train_policy(*args, **kwargs):
+        calls.append(kwargs)
+        raise _Stop
+
+    monkeypatch.setattr(main_job, "train_policy", train_policy)
+
+    def run(*argv: str) -> dict:
+        with pytest.raises(_Stop):
+            main_job.main(["--quick", "--output-dir", str(tmp_path / "job"), *argv])
+        return calls[-1]
+
+    return configs, run
+
+
+@pytest.mark.parametrize(
+    "argv, config, name",
+    [
+        ([], "graphddpm_lift.json", "GraphDDPM"),
+        (["--task", "NutAssemblySquare"], "graphddpm_lift.json", "GraphDDPM"),
+        (["--policy", "argg"], "argg_lift.json", "ARGG"),
+        (["--policy", "argg", "--task", "TwoArmTransport"], "argg_lift.json", "ARGG"),
+    ],
+)
+def test_policy_and_task_choose_the_config(captured_training, capsys, argv, config, name):
+    configs, run = captured_training
+    kwargs = run(*argv)
+    assert f"--config_path={configs / config}" in kwargs["policy_args"]
+    assert f"training {name} for 4 steps" in capsys.readouterr().out
+
+
+def test_a_config_of_another_policy_type_is_refused(captured_training, tmp_path, capsys):
+    _, run = captured_training
+    other = _write_config(tmp_path, "mine.json", "diffusion")
+    with pytest.raises(SystemExit):
+        main_job.main(["--quick", "--output-dir", str(tmp_path / "job"), "--config", str(other)])
+    assert "pass --policy diffusion" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main_job.main(["--task", "Square"])
+
+
+def test_run_stage_shows_the_output_and_logs_the_exact_command(tmp_path, capsys):
+    episodes = json.dumps(list(range(180)))
+    cmd = [sys.executable, "-c", "print('step:1 loss:0.5'); print('library noise')", f"--dataset.episodes={episodes}"]
+    log = tmp_path / "stage.log"
+    run_stage(cmd, log)
+    console = capsys.readouterr().out
+    assert "--dataset.episodes" not in console and "179" not in console
+    assert "step:1 loss:0.5" in console and "library noise" not in console
+    lines = log.read_text().splitlines()
+    assert lines[0].startswith("$ ") and shlex.split(lines[0][2:]) == cmd
+    assert "library noise" in lines
+
+    with pytest.raises(SystemExit, match=f"stage failed \\(3\\): .*; log {re.escape(str(log))}"):
+        run_stage([sys.executable, "-c", "raise SystemExit(3)"], log)
+
+
+# What RobosuiteGraphEnv logs through lerobot-eval's logging set-up when an episode goes unstable.
+UNSTABLE_LOG = (
+    "INFO 2026-12-12 07:50:23 ot_eval.py:760 Making policy.\n"
+    "WARNING 2026-12-12 07:50:30 suite_env.py:238 Lift: simulation unstable at step 3 (non-finite action "
+    "[nan, nan]): episode ends as a failure\n"
+    "Stepping through eval batches: 50%|█████     | 1/2\n"
+    "WARNING 2026-12-12 07:50:31 suite_env.py:238 Lift: simulation unstable at step 17 (MuJoCo reported a "
+    "non-finite or huge qpos/qvel/qacc/ctrl): episode ends as a failure\n"
+)
+
+
+def test_count_unstable_episodes_counts_the_envs_warnings():
+    assert count_unstable_episodes(UNSTABLE_LOG) == 2
+    assert count_unstable_episodes("INFO ... pc_success: 50.0\n") == 0
+
+
+@pytest.fixture
+def fixed_data_code(monkeypatch):
+    """The data code's fingerprint pinned: others may edit conversion/ while the test runs."""
+    monkeypatch.setattr(main_job, "data_code", lambda paths: "pinned")
+
+
+def _mtime(path: Path) -> int:
+    return path.stat().st_mtime_ns
+
+
+@pytest.mark.slow
+def test_a_rerun_reuses_demos_and_dataset_made_from_the_same_inputs(tmp_path, capsys, fixed_data_code):
+    out = open_job_dir(tmp_path / "job", "graphdiff-main")
+    first = prepare_data("Lift", 3, out)
+    console = capsys.readouterr().out
+    assert "reused" not in console
+    info = first.dataset_root / "meta" / "info.json"
+    demos_mtime, dataset_mtime = _mtime(first.demo_file), _mtime(info)
+
+    again = prepare_data("Lift", 3, out)
+    console = capsys.readouterr().out
+    assert f"reused {first.demo_file}" in console and f"reused {first.dataset_root}" in console
+    assert (_mtime(again.demo_file), _mtime(info)) == (demos_mtime, dataset_mtime)
+    assert again.generation == first.generation and again.conversion == first.conversion
+    assert again.train_episodes == first.train_episodes
+
+    # A dataset without its completion record (an interrupted conversion) is converted again; the demos stay.
+    record_path(out, "dataset").unlink()
+    prepare_data("Lift", 3, out)
+    console = capsys.readouterr().out
+    assert f"reused {first.demo_file}" in console and f"reused {first.dataset_root}" not in console
+    assert _mtime(first.demo_file) == demos_mtime and _mtime(info) != dataset_mtime
+
+    # Another number of demos: both stages are made again.
+    more = prepare_data("Lift", 4, out)
+    assert "reused" not in capsys.readouterr().out
+    assert more.generation.num_demos == 4 and more.conversion.num_episodes == 4
+    assert not list(out.glob("**/.partial-*"))
+
+
+@pytest.mark.slow
+def test_a_real_lerobot_eval_counts_the_episodes_that_ended_unstable(tmp_path, lift_dataset, tiny_graphddpm_flags):
+    """A checkpoint with NaN weights acts NaN, which the env flags as unstable at the first step of each episode.
+    3 episodes with batch 2: the eval batch becomes 1, so lerobot-eval runs (and logs) exactly 3 episodes."""
+    from safetensors.torch import load_file, save_file
+
+    from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
+
+    train = episodes_in_mask(lift_dataset.root, "train")
+    data = PreparedData("Lift", lift_dataset.source, lift_dataset.root, lift_dataset.repo_id, train, None, None)
+    policy_args = ["--policy.type=graphddpm", *tiny_graphddpm_flags]
+    checkpoint = train_policy(
+        data, tmp_path / "train", tmp_path / "train.log", steps=1, batch_size=4, policy_args=policy_args
+    )
+    weights = checkpoint / "model.safetensors"
+    save_file({k: v.float().fill_(float("nan")).to(v.dtype) for k, v in load_file(weights).items()}, weights)
+
+    log = tmp_path / "eval.log"
+    info = evaluate_policy(
+        checkpoint, "Lift", tmp_path / "eval", log, episodes=3, batch_size=2, seed=0, episode_length=5
+    )
+    assert info["unstable_episodes"] == 3, log.read_text()[-3000:]
+    assert info["n_episodes"] == 3 and info["pc_success"] == 0.0
+    assert "--eval.batch_size=1" in log.read_text().splitlines()[0]
+
 
 @pytest.mark.slow
 def test_quick_main_job_prints_a_measured_success_rate(tmp_path):
     out = tmp_path / "main"
     proc = subprocess.run(
-        [str(Path(sys.executable).parent / "graphdiff-main"), "--quick", "--output-dir", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=900,
+        [GRAPHDIFF_MAIN, "--quick", "--output-dir", str(out)], capture_output=True, text=True, timeout=900
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = proc.stdout.split("== graphdiff-main summary ==")[-1]
     rate = re.search(r"success rate\s+([\d.]+) % over 2 episodes", summary)
     assert rate and 0.0 <= float(rate.group(1)) <= 100.0
+    assert re.search(r"unstable simulations\s+[0-2] of 2 episodes ended with an unstable simulation", summary)
     assert re.search(r"inference latency\s+[\d.]+ ms per action chunk", summary)
     assert (out / "eval" / "eval_info.json").is_file()
     assert list((out / "eval" / "videos").rglob("*.mp4"))
     assert (out / "train" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    # The console names stages and logs, not commands; the logs start with the exact commands.
+    assert "$ " not in proc.stdout and "--dataset.episodes" not in proc.stdout
+    for name, program in (("train.log", "graphdiff-train"), ("eval.log", "lerobot-eval")):
+        command = (out / "logs" / name).read_text().splitlines()[0]
+        assert command.startswith("$ ") and Path(shlex.split(command[2:])[0]).name == program
