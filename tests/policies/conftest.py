@@ -1,10 +1,12 @@
-"""Fixtures for the policy tests: a small real Lift LeRobotDataset made of sim readings, and training windows."""
+"""Fixtures for the policy tests: a small real Lift LeRobotDataset made of sim readings, training windows, and the
+two-mode toy problem (thesis Fig. 4.5)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
+from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets import LeRobotDataset
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.policies.factory import make_policy, make_pre_post_processors
@@ -92,3 +94,65 @@ def build_policy():
     """function(config, dataset) -> (policy, preprocessor, postprocessor), built through LeRobot's own
     make_policy / make_pre_post_processors as lerobot-train builds them."""
     return _build_with_lerobot
+
+
+class TwoModeToy:
+    """One Lift observation whose demonstrations go one of two ways: every action entry (arm joints and the
+    gripper) is +MODE or -MODE over the whole window, with equal probability."""
+
+    MODE = 0.6
+
+    def __init__(self, horizon: int = 8, seed: int = 0):
+        self.spec = get_task_spec("Lift")
+        self.horizon = horizon
+        g = torch.Generator().manual_seed(seed)
+        n = self.spec.num_nodes
+        self.observation = {
+            OBS_NODE_FEATURES: torch.randn(1, 1, n, 7, generator=g),
+            OBS_NODE_POSITIONS: torch.randn(1, 1, n, 3, generator=g),
+        }
+
+    def configure(self, config):
+        """Set the toy's graph and features on a graph policy config (n_obs_steps=1)."""
+        n = self.spec.num_nodes
+        config.graph_topology = self.spec.to_dict()
+        config.input_features = {
+            OBS_NODE_FEATURES: PolicyFeature(FeatureType.STATE, (n, 7)),
+            OBS_NODE_POSITIONS: PolicyFeature(FeatureType.STATE, (n, 3)),
+        }
+        config.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (self.spec.action_dim,))}
+        return config
+
+    def train(self, policy, steps: int, lr: float, batch_size: int = 64) -> None:
+        optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=lr)
+        observation = {k: v.expand(batch_size, -1, -1, -1) for k, v in self.observation.items()}
+        policy.train()
+        for _ in range(steps):
+            sign = torch.randint(0, 2, (batch_size, 1, 1)) * 2.0 - 1.0
+            actions = (sign * self.MODE).expand(batch_size, self.horizon, self.spec.action_dim)
+            batch = {**observation, ACTION: actions, "action_is_pad": torch.zeros(batch_size, self.horizon, dtype=torch.bool)}
+            loss, _ = policy.forward(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            policy.update()
+        policy.eval()
+
+    def sample(self, policy, num_samples: int = 200) -> torch.Tensor:
+        """(num_samples, n_action_steps, A) chunks for the toy observation."""
+        torch.manual_seed(0)
+        return policy.predict_action_chunk({k: v.expand(num_samples, -1, -1, -1) for k, v in self.observation.items()})
+
+    def fractions(self, values: torch.Tensor) -> tuple[float, float, float]:
+        """Fractions of per-sample values within 0.2 of +MODE, of -MODE, and of 0 (the modes' average)."""
+        near = lambda centre: float(((values - centre).abs() < 0.2).float().mean())  # noqa: E731
+        return near(self.MODE), near(-self.MODE), near(0.0)
+
+
+@pytest.fixture
+def two_mode_toy():
+    """The two-mode toy, with torch on one thread (tiny matmuls lose a lot when the cores are shared)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield TwoModeToy()
+    torch.set_num_threads(previous)

@@ -33,7 +33,7 @@ class ARGGConfig(GraphPolicyConfig):
         generator_layers: FiLM-conditioned EGCL rounds of the generator (thesis: 2).
         generator_hidden_dim: width of the generator (None: ``hidden_dim``); the generator runs once per step on
             every step's graph in training, so it is the main cost of a training step.
-        head_hidden_dim, head_layers: width and hidden layers of the diffusion head's MLP.
+        head_hidden_dim, head_layers: width and residual blocks of the diffusion head.
     """
 
     head: str = "deterministic"
