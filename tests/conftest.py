@@ -14,15 +14,27 @@ os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 
 LIFT_DEMOS = 6  # 5 train + 1 valid with the 90/10 split
 
-# The smallest GraphDDPM the CLI tests train (lerobot-train / graphdiff-train flags).
-TINY_GRAPHDDPM_FLAGS = (
-    "--policy.hidden_dim=32",
-    "--policy.encoder_layers=1",
-    "--policy.denoiser_layers=1",
-    "--policy.num_train_timesteps=10",
-    "--policy.device=cpu",
-    "--policy.push_to_hub=false",
-)
+# The smallest policies the CLI tests train (lerobot-train / graphdiff-train flags), by policy type.
+TINY_POLICY_FLAGS = {
+    "graphddpm": (
+        "--policy.hidden_dim=32",
+        "--policy.encoder_layers=1",
+        "--policy.denoiser_layers=1",
+        "--policy.num_train_timesteps=10",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+    ),
+    "argg": (
+        "--policy.hidden_dim=32",
+        "--policy.encoder_layers=1",
+        "--policy.generator_layers=1",
+        "--policy.num_train_timesteps=10",
+        "--policy.num_inference_steps=4",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+    ),
+}
+GRAPH_POLICIES = tuple(TINY_POLICY_FLAGS)
 
 
 @dataclass(frozen=True)
@@ -54,4 +66,10 @@ def lift_dataset(tmp_path_factory, lift_demo_file) -> ConvertedDataset:
 
 @pytest.fixture(scope="session")
 def tiny_graphddpm_flags() -> list[str]:
-    return list(TINY_GRAPHDDPM_FLAGS)
+    return list(TINY_POLICY_FLAGS["graphddpm"])
+
+
+@pytest.fixture(scope="session")
+def tiny_policy_flags() -> dict[str, list[str]]:
+    """policy type -> the CLI flags of its smallest model."""
+    return {name: list(flags) for name, flags in TINY_POLICY_FLAGS.items()}

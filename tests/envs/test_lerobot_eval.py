@@ -1,5 +1,5 @@
 """End to end through LeRobot's CLIs: `lerobot-train` (with in-training env eval) and `lerobot-eval` on
-`--env.type=robosuite`, for a tiny built-in `diffusion` policy and a tiny `graphddpm`."""
+`--env.type=robosuite`, for a tiny built-in `diffusion` policy, a tiny `graphddpm` and a tiny `argg`."""
 
 import json
 import os
@@ -28,6 +28,13 @@ POLICY_ARGS = {
         "--policy.encoder_layers=1",
         "--policy.denoiser_layers=1",
         "--policy.num_inference_steps=5",
+    ],
+    "argg": [
+        "--policy.hidden_dim=32",
+        "--policy.encoder_layers=1",
+        "--policy.generator_layers=1",
+        "--policy.head=diffusion",
+        "--policy.num_inference_steps=3",
     ],
 }
 

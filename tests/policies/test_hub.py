@@ -14,8 +14,7 @@ from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
-REPO_ID = "graphdiff-test/graphddpm_lift"
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.slow
 
@@ -54,17 +53,27 @@ PULL_OFFLINE = textwrap.dedent(
     """
     import sys, torch
     import lerobot_graphdiff
+    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.datasets import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
-    from lerobot_graphdiff.policies.graphddpm.modeling_graphddpm import GraphDDPMPolicy
-    repo_id, dataset_repo, dataset_root = sys.argv[1:4]
-    policy = GraphDDPMPolicy.from_pretrained(repo_id)
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=repo_id)
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    repo_id, dataset_repo, dataset_root, local_checkpoint = sys.argv[1:5]
     frame = LeRobotDataset(dataset_repo, root=dataset_root)[0]
     obs = {k: frame[k].unsqueeze(0) for k in ("observation.graph.node_features", "observation.graph.node_positions")}
-    action = post(policy.select_action(pre(obs)))
+
+    def load_and_act(path):
+        policy = get_policy_class(PreTrainedConfig.from_pretrained(path).type).from_pretrained(path).eval()
+        pre, post = make_pre_post_processors(policy.config, pretrained_path=path)
+        torch.manual_seed(0)
+        return policy, post(policy.select_action(pre(obs)))
+
+    pulled, action = load_and_act(repo_id)
+    pushed, pushed_action = load_and_act(local_checkpoint)
     assert action.shape == (1, 8) and torch.isfinite(action).all(), action
-    print("PULLED", policy.config.graph_topology["task"])
+    pushed_state = pushed.state_dict()
+    for name, tensor in pulled.state_dict().items():
+        assert torch.equal(tensor, pushed_state[name]), name
+    assert torch.equal(action, pushed_action), (action, pushed_action)
+    print("PULLED", type(pulled).__name__, pulled.config.graph_topology["task"])
     """
 )
 
@@ -78,7 +87,10 @@ def _populate_hf_cache(cache: Path, repo_id: str, files: Path) -> None:
     (repo_dir / "refs" / "main").write_text(commit)
 
 
-def test_push_to_hub_then_pull_offline_from_cache(lift_dataset, tmp_path):
+@pytest.mark.parametrize("policy_type", ["graphddpm", "argg"])
+def test_push_to_hub_then_pull_offline_from_cache(policy_type, lift_dataset, tmp_path, tiny_policy_flags):
+    """The pulled policy has the pushed one's weights and acts identically (same seed, same frame)."""
+    repo_id = f"graphdiff-test/{policy_type}_lift"
     capture = tmp_path / "uploaded"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "HF_HOME": str(tmp_path / "hf_home")}
     train = subprocess.run(
@@ -87,15 +99,12 @@ def test_push_to_hub_then_pull_offline_from_cache(lift_dataset, tmp_path):
             "-c",
             TRAIN_WITH_INTERCEPTED_HUB,
             str(capture),
-            "--policy.type=graphddpm",
+            f"--policy.type={policy_type}",
             f"--dataset.repo_id={lift_dataset.repo_id}",
             f"--dataset.root={lift_dataset.root}",
+            *[flag for flag in tiny_policy_flags[policy_type] if not flag.startswith("--policy.push_to_hub")],
             "--policy.push_to_hub=true",
-            f"--policy.repo_id={REPO_ID}",
-            "--policy.hidden_dim=32",
-            "--policy.encoder_layers=1",
-            "--policy.denoiser_layers=1",
-            "--policy.device=cpu",
+            f"--policy.repo_id={repo_id}",
             "--steps=2",
             "--batch_size=4",
             "--num_workers=0",
@@ -110,7 +119,7 @@ def test_push_to_hub_then_pull_offline_from_cache(lift_dataset, tmp_path):
         timeout=600,
     )
     assert train.returncode == 0, (train.stdout + train.stderr)[-4000:]
-    uploaded = capture / REPO_ID
+    uploaded = capture / repo_id
     names = {p.name for p in uploaded.iterdir()}
     for required in (
         "config.json",
@@ -126,14 +135,23 @@ def test_push_to_hub_then_pull_offline_from_cache(lift_dataset, tmp_path):
     assert (capture / "validated_cards").is_dir()
 
     cache = tmp_path / "hf_cache"
-    _populate_hf_cache(cache, REPO_ID, uploaded)
+    _populate_hf_cache(cache, repo_id, uploaded)
     pull_env = {**env, "HF_HUB_CACHE": str(cache), "HF_HUB_OFFLINE": "1"}
     pull = subprocess.run(
-        [sys.executable, "-c", PULL_OFFLINE, REPO_ID, lift_dataset.repo_id, str(lift_dataset.root)],
+        [
+            sys.executable,
+            "-c",
+            PULL_OFFLINE,
+            repo_id,
+            lift_dataset.repo_id,
+            str(lift_dataset.root),
+            str(tmp_path / "run" / "checkpoints" / "000002" / "pretrained_model"),
+        ],
         cwd=tmp_path,
         env=pull_env,
         capture_output=True,
         text=True,
         timeout=300,
     )
-    assert pull.returncode == 0 and "PULLED Lift" in pull.stdout, (pull.stdout + pull.stderr)[-4000:]
+    policy_class = {"graphddpm": "GraphDDPMPolicy", "argg": "ARGGPolicy"}[policy_type]
+    assert pull.returncode == 0 and f"PULLED {policy_class} Lift" in pull.stdout, (pull.stdout + pull.stderr)[-4000:]

@@ -1,4 +1,5 @@
-"""End to end: `lerobot-train --policy.type=graphddpm` (and `--config_path`) on the converted Lift dataset."""
+"""End to end: `lerobot-train --policy.type=<graph policy>` (and `--config_path=configs/<policy>_lift.json`) on the
+converted Lift dataset, for both graph policies."""
 
 from __future__ import annotations
 
@@ -11,12 +12,12 @@ from pathlib import Path
 import pytest
 import torch
 from lerobot.datasets import LeRobotDataset
-from lerobot.policies.factory import make_pre_post_processors
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
 from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS, read_topology
-from lerobot_graphdiff.policies.graphddpm.modeling_graphddpm import GraphDDPMPolicy
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
+REPO_ROOT = Path(__file__).resolve().parents[2]
+POLICIES = ("graphddpm", "argg")
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 TINY_ARGS = [
     "--num_workers=0",
@@ -45,19 +46,20 @@ def _train(args: list[str], output_dir: Path) -> str:
     return log
 
 
-def _check_checkpoint(output_dir: Path, dataset_root: Path):
+def _check_checkpoint(output_dir: Path, dataset_root: Path, policy_type: str = "graphddpm"):
     checkpoint = output_dir / "checkpoints" / "000006" / "pretrained_model"
     for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json"):
         assert (checkpoint / name).is_file(), name
     config = json.loads((checkpoint / "config.json").read_text())
-    assert config["type"] == "graphddpm"
+    assert config["type"] == policy_type
     assert config["graph_topology"] == read_topology(dataset_root)
     return checkpoint
 
 
 def _run_checkpoint(checkpoint: Path, dataset: LeRobotDataset) -> torch.Tensor:
     """Load without the dataset's help and act on one real frame, as lerobot-eval would."""
-    policy = GraphDDPMPolicy.from_pretrained(checkpoint)
+    policy_type = json.loads((checkpoint / "config.json").read_text())["type"]
+    policy = get_policy_class(policy_type).from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     frame = dataset[0]
     observation = {k: frame[k].unsqueeze(0) for k in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)}
@@ -67,34 +69,36 @@ def _run_checkpoint(checkpoint: Path, dataset: LeRobotDataset) -> torch.Tensor:
     return action
 
 
-def test_lerobot_train_with_policy_type(lift_dataset, tmp_path, tiny_graphddpm_flags):
+@pytest.mark.parametrize("policy_type", POLICIES)
+def test_lerobot_train_with_policy_type(policy_type, lift_dataset, tmp_path, tiny_policy_flags):
     log = _train(
         [
-            "--policy.type=graphddpm",
+            f"--policy.type={policy_type}",
             f"--dataset.repo_id={lift_dataset.repo_id}",
             f"--dataset.root={lift_dataset.root}",
-            *tiny_graphddpm_flags,
+            *tiny_policy_flags[policy_type],
         ],
         tmp_path / "run",
     )
     assert "step:6" in log
-    checkpoint = _check_checkpoint(tmp_path / "run", lift_dataset.root)
+    checkpoint = _check_checkpoint(tmp_path / "run", lift_dataset.root, policy_type)
     _run_checkpoint(checkpoint, LeRobotDataset(lift_dataset.repo_id, root=lift_dataset.root))
 
 
-def test_lerobot_train_with_config_path(lift_dataset, tmp_path, tiny_graphddpm_flags):
-    config_path = REPO_ROOT / "configs" / "graphddpm_lift.json"
-    assert json.loads(config_path.read_text())["policy"]["type"] == "graphddpm"
+@pytest.mark.parametrize("policy_type", POLICIES)
+def test_lerobot_train_with_config_path(policy_type, lift_dataset, tmp_path, tiny_policy_flags):
+    config_path = REPO_ROOT / "configs" / f"{policy_type}_lift.json"
+    assert json.loads(config_path.read_text())["policy"]["type"] == policy_type
     _train(
         [
             f"--config_path={config_path}",
             f"--dataset.repo_id={lift_dataset.repo_id}",
             f"--dataset.root={lift_dataset.root}",
-            *tiny_graphddpm_flags,
+            *tiny_policy_flags[policy_type],
         ],
         tmp_path / "run",
     )
-    _check_checkpoint(tmp_path / "run", lift_dataset.root)
+    _check_checkpoint(tmp_path / "run", lift_dataset.root, policy_type)
 
 
 def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_flags):
