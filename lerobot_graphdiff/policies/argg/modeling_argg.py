@@ -113,7 +113,10 @@ class DenoisingHead(nn.Module):
         self.output = nn.Sequential(nn.LayerNorm(hidden_dim), nn.Linear(hidden_dim, horizon))
 
     def forward(self, noisy: Tensor, timesteps: Tensor, readout: Tensor) -> Tensor:
-        condition = self.step_encoder(timesteps) + self.condition(readout)
+        return self.denoise(noisy, self.step_encoder(timesteps) + self.condition(readout))
+
+    def denoise(self, noisy: Tensor, condition: Tensor) -> Tensor:
+        """The prediction for a precomputed condition = step embedding + projected readout (both (·, width))."""
         h = self.input(noisy)
         for block in self.blocks:
             h = block(h, condition)
@@ -314,9 +317,12 @@ class ARGGPolicy(GraphPolicy):
         sample = noise if noise is not None else torch.randn(b, self.config.horizon, device=device)
         sample = sample.float()
         self.noise_scheduler.set_timesteps(self.num_inference_steps)
-        for t in self.noise_scheduler.timesteps:
+        timesteps = self.noise_scheduler.timesteps
+        # The condition of every reverse step, computed once for the node: step embedding + projected readout.
+        conditions = head.step_encoder(timesteps.to(device)).unsqueeze(1) + head.condition(readout).unsqueeze(0)
+        for t, condition in zip(timesteps, conditions, strict=True):
             if clamp is not None:
                 sample = torch.where(known, clamp[:, node], sample)
-            prediction = head(sample, t.expand(b).to(device), readout).float()
+            prediction = head.denoise(sample, condition).float()
             sample = self.noise_scheduler.step(prediction, t, sample).prev_sample
         return sample

@@ -1,15 +1,18 @@
-"""Benchmark GraphDDPM against LeRobot's built-in ``diffusion`` policy on the same converted dataset.
+"""Benchmark the graph policies (GraphDDPM, ARGG with both heads) against LeRobot's built-in ``diffusion`` policy
+on the same converted dataset, in one run.
 
-Both policies are built through LeRobot's factories (make_policy / make_pre_post_processors) with their
-training presets. Diffusion runs state-only with the Diffusion Policy low-dim settings (horizon 16,
-n_action_steps 8, n_obs_steps 2, U-Net down_dims 256-512-1024, step embedding 256, ENV normalised).
+Every policy is built through LeRobot's factories (make_policy / make_pre_post_processors) with its training
+presets. The graph policies use the policy section of their shipped Lift configs (configs/graphddpm_lift.json,
+configs/argg_lift.json; ``argg-diffusion`` is the latter with ``head=diffusion``). Diffusion runs state-only with
+the Diffusion Policy low-dim settings (horizon 16, n_action_steps 8, n_obs_steps 2, U-Net down_dims 256-512-1024,
+step embedding 256, ENV normalised).
 
 Printed per policy: parameters; training samples/s of the model step alone (pre-loaded, pre-processed
 batches: forward + backward + optimizer + ``update()``), end to end (LeRobot DataLoader + preprocessor +
 step) and end to end with the same windows gathered from in-memory columns (the data-loading ceiling); CPU latency of one action chunk (batch 1, ``predict_action_chunk``) at DDIM-10 and at the policy's
-default (DDPM-100); and the GraphDDPM / diffusion ratios.
+default; and every policy's ratios to GraphDDPM and to diffusion.
 
-    python benchmarks/bench_graphddpm.py --dataset-root DIR [--repo-id local/lift] [--batch-size 64]
+    python benchmarks/bench_policies.py --dataset-root DIR [--repo-id local/lift] [--policies graphddpm argg ...]
 """
 
 from __future__ import annotations
@@ -17,9 +20,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import itertools
+import json
 import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 from diffusers.schedulers.scheduling_ddim import DDIMScheduler
@@ -30,9 +35,12 @@ from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.feature_utils import dataset_to_policy_features
 
-import lerobot_graphdiff  # noqa: F401  (registers graphddpm)
+import lerobot_graphdiff  # noqa: F401  (registers the graph policies)
 from lerobot_graphdiff.graph.features import ACTION, OBS_ENV_STATE, OBS_STATE
+from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
 @dataclass
@@ -104,8 +112,19 @@ def diffusion_config(meta: LeRobotDatasetMetadata) -> DiffusionConfig:
     return config
 
 
-def graphddpm_config(meta: LeRobotDatasetMetadata) -> GraphDDPMConfig:
-    return GraphDDPMConfig(n_obs_steps=2, horizon=16, n_action_steps=8, device="cpu", push_to_hub=False)
+def shipped_config(config_class, name: str, **overrides):
+    """The policy section of configs/<name>_lift.json as a config object (CPU, no hub), with ``overrides``."""
+    fields = json.loads((CONFIG_DIR / f"{name}_lift.json").read_text())["policy"]
+    fields.pop("type")
+    return config_class(**{**fields, "device": "cpu", "push_to_hub": False, **overrides})
+
+
+CANDIDATES = {
+    "graphddpm": lambda meta: shipped_config(GraphDDPMConfig, "graphddpm"),
+    "argg": lambda meta: shipped_config(ARGGConfig, "argg"),
+    "argg-diffusion": lambda meta: shipped_config(ARGGConfig, "argg", head="diffusion"),
+    "diffusion": diffusion_config,
+}
 
 
 def use_ddim(policy, steps: int) -> None:
@@ -191,36 +210,38 @@ def main():
     parser.add_argument("--chunks", type=int, default=5, help="timed chunks per latency measurement")
     parser.add_argument("--num-workers", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--only", choices=["graphddpm", "diffusion"], default=None)
+    parser.add_argument("--policies", nargs="+", choices=list(CANDIDATES), default=list(CANDIDATES))
     parser.add_argument(
         "--amp", action="store_true", help="bfloat16 autocast for the training step (as --policy.use_amp)"
     )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
-    candidates = {"graphddpm": graphddpm_config, "diffusion": diffusion_config}
-    results = {n: bench(n, make(meta), meta, args) for n, make in candidates.items() if args.only in (None, n)}
+    results = {name: bench(name, CANDIDATES[name](meta), meta, args) for name in args.policies}
 
     print(
         f"\nbatch {args.batch_size}, {args.threads} threads, num_workers {args.num_workers}, amp {args.amp}, "
         f"load average {os.getloadavg()[0]:.1f}, dataset {args.dataset_root}"
     )
-    header = f"{'policy':<10} {'params':>10} {'model smp/s':>12} {'e2e smp/s':>10} {'data s/batch':>12} {'in-mem smp/s':>12} {'DDIM-10 ms':>11} {'default ms':>14}"
+    header = f"{'policy':<15} {'params':>10} {'model smp/s':>12} {'e2e smp/s':>10} {'data s/batch':>12} {'in-mem smp/s':>12} {'DDIM-10 ms':>11} {'default ms':>14}"
     print(header)
     for r in results.values():
         print(
-            f"{r.name:<10} {r.params / 1e6:>9.2f}M {r.model_samples_per_s:>12.1f} {r.end_to_end_samples_per_s:>10.1f} "
+            f"{r.name:<15} {r.params / 1e6:>9.2f}M {r.model_samples_per_s:>12.1f} {r.end_to_end_samples_per_s:>10.1f} "
             f"{r.data_s_per_batch:>12.3f} {r.in_memory_samples_per_s:>12.1f} {r.chunk_ms_ddim10:>11.1f} {r.chunk_ms_default:>8.1f} (K={r.default_steps})"
         )
-    if len(results) == 2:
-        g, d = results["graphddpm"], results["diffusion"]
-        print(
-            f"ratios graphddpm/diffusion: model samples/s x{g.model_samples_per_s / d.model_samples_per_s:.1f}, "
-            f"end-to-end x{g.end_to_end_samples_per_s / d.end_to_end_samples_per_s:.1f}, "
-            f"DDIM-10 latency x{g.chunk_ms_ddim10 / d.chunk_ms_ddim10:.2f}, "
-            f"default latency x{g.chunk_ms_default / d.chunk_ms_default:.2f}"
-        )
-
+    for reference in ("graphddpm", "diffusion"):
+        if reference not in results:
+            continue
+        ref = results[reference]
+        for r in results.values():
+            if r.name != reference:
+                print(
+                    f"ratios {r.name}/{reference}: model samples/s x{r.model_samples_per_s / ref.model_samples_per_s:.2f}, "
+                    f"end-to-end x{r.end_to_end_samples_per_s / ref.end_to_end_samples_per_s:.2f}, "
+                    f"DDIM-10 latency x{r.chunk_ms_ddim10 / ref.chunk_ms_ddim10:.2f}, "
+                    f"default latency x{r.chunk_ms_default / ref.chunk_ms_default:.2f}"
+                )
 
 if __name__ == "__main__":
     main()
