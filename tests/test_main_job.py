@@ -230,10 +230,14 @@ def test_a_real_lerobot_eval_counts_the_episodes_that_ended_unstable(tmp_path, l
 
 
 @pytest.mark.slow
-def test_quick_main_job_prints_a_measured_success_rate(tmp_path):
+@pytest.mark.parametrize("policy", ["graphddpm", "argg"])
+def test_quick_main_job_prints_a_measured_success_rate(tmp_path, policy):
     out = tmp_path / "main"
     proc = subprocess.run(
-        [GRAPHDIFF_MAIN, "--quick", "--output-dir", str(out)], capture_output=True, text=True, timeout=900
+        [GRAPHDIFF_MAIN, "--quick", "--policy", policy, "--output-dir", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = proc.stdout.split("== graphdiff-main summary ==")[-1]
@@ -243,7 +247,9 @@ def test_quick_main_job_prints_a_measured_success_rate(tmp_path):
     assert re.search(r"inference latency\s+[\d.]+ ms per action chunk", summary)
     assert (out / "eval" / "eval_info.json").is_file()
     assert list((out / "eval" / "videos").rglob("*.mp4"))
-    assert (out / "train" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    checkpoint = out / "train" / "checkpoints" / "last" / "pretrained_model"
+    assert (checkpoint / "model.safetensors").is_file()
+    assert json.loads((checkpoint / "config.json").read_text())["type"] == policy
     # The console names stages and logs, not commands; the logs start with the exact commands.
     assert "$ " not in proc.stdout and "--dataset.episodes" not in proc.stdout
     for name, program in (("train.log", "graphdiff-train"), ("eval.log", "lerobot-eval")):
