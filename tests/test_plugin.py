@@ -26,5 +26,5 @@ def test_lerobot_cli_help_lists_project_types(tmp_path):
     for cli in ("lerobot-train", "lerobot-eval"):
         proc = subprocess.run([str(bin_dir / cli), "--help"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
         assert proc.returncode == 0, proc.stderr[-2000:]
-        assert "graphddpm" in _choices(proc.stdout, "policy.type"), cli
+        assert {"graphddpm", "argg"} <= _choices(proc.stdout, "policy.type"), cli
         assert "robosuite" in _choices(proc.stdout, "env.type"), cli

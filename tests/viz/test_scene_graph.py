@@ -115,3 +115,12 @@ def test_lerobot_dataset_viz_writes_rrd(lift_dataset, tmp_path):
     assert rrd.is_file()
     frames, _ = read_component(rrd, "/action", "Scalars:scalars")
     assert len(frames) == load_episode(lift_dataset.root, 0, lift_dataset.repo_id).num_frames
+
+
+def test_every_node_and_edge_type_has_its_own_colour_and_radius():
+    """No type falls back to the white, thick default (OBJECT_ARM, the most numerous edges, once did)."""
+    from lerobot_graphdiff.graph.spec import EdgeType, NodeType
+    from lerobot_graphdiff.viz.scene_graph import EDGE_TYPE_COLORS, EDGE_TYPE_RADII, NODE_TYPE_COLORS, NODE_TYPE_RADII
+
+    assert {t.name for t in EdgeType} <= set(EDGE_TYPE_COLORS) & set(EDGE_TYPE_RADII)
+    assert {t.name for t in NodeType} <= set(NODE_TYPE_COLORS) & set(NODE_TYPE_RADII)
