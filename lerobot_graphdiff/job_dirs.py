@@ -21,8 +21,8 @@ import hashlib
 import json
 import shutil
 from collections.abc import Callable, Iterable
+from datetime import UTC, datetime
 from importlib import metadata
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import TypeVar
 
@@ -177,4 +177,4 @@ def _write_json(path: Path, value: dict) -> None:
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")

@@ -13,7 +13,6 @@ import pytest
 from lerobot_graphdiff import main_job
 from lerobot_graphdiff.job_dirs import open_job_dir, record_path
 from lerobot_graphdiff.main_job import (
-    CONFIG_DIR,
     PreparedData,
     count_unstable_episodes,
     default_config,

@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, read_topology
 from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
+from lerobot_graphdiff.policies.graph_model import make_noise_scheduler
 
 ACTION_IS_PAD = "action_is_pad"
 
@@ -39,6 +40,10 @@ def ensure_topology(config: GraphPolicyConfig, dataset_meta=None) -> None:
 class GraphPolicy(PreTrainedPolicy):
     """Base of the graph policies (expects batches already normalised by the policy's preprocessor).
 
+    Batch contract of ``forward`` (training): ``observation.graph.node_features`` (B, n_obs_steps, N, F),
+    ``observation.graph.node_positions`` (B, n_obs_steps, N, 3) [+ ``..._standardized`` (B, n_obs_steps, N, 3)],
+    ``action`` (B, horizon, A), ``action_is_pad`` (B, horizon) bool.
+
     ``self.model`` is the trained network (with a ``topology`` :class:`GraphTopology` and an ``encoder``
     :class:`ObservationEncoder`); with ``use_ema`` ``self.ema_model`` is its moving average, used in eval mode.
 
@@ -57,6 +62,8 @@ class GraphPolicy(PreTrainedPolicy):
         self.model = self.build_model(config)
         self.ema_model = copy.deepcopy(self.model).requires_grad_(False) if config.use_ema else None
         self.register_buffer("ema_steps", torch.zeros((), dtype=torch.long))
+        self.noise_scheduler = make_noise_scheduler(config)
+        self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
         self.reset()
 
     @abc.abstractmethod
@@ -139,6 +146,15 @@ class GraphPolicy(PreTrainedPolicy):
         return action
 
     # --- windows -------------------------------------------------------------------------------------------
+    def action_window(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """The training batch's ``action`` (B, horizon, A) and ``action_is_pad`` (B, horizon), shape-checked."""
+        actions, is_pad = batch[ACTION], batch[ACTION_IS_PAD]
+        if actions.shape[1] != self.config.horizon:
+            raise ValueError(
+                f"batch[{ACTION!r}] has {actions.shape[1]} steps, the config's horizon is {self.config.horizon}"
+            )
+        return actions, is_pad
+
     def _chunk(self, observation, noise, known_actions, known) -> Tensor:
         actions = self.sample(observation, noise=noise, known_actions=known_actions, known=known)
         start = self.config.n_obs_steps - 1

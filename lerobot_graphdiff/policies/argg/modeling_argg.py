@@ -29,7 +29,7 @@ from lerobot_graphdiff.nn import (
     masked_mean_pool,
 )
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
-from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder, make_noise_scheduler
+from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder
 from lerobot_graphdiff.policies.graph_policy import ACTION_IS_PAD, GraphPolicy
 
 ROLE_OBJECT, ROLE_GENERATED, ROLE_QUERY, ROLE_PENDING = range(4)
@@ -204,20 +204,10 @@ class ARGGNetwork(nn.Module):
 
 
 class ARGGPolicy(GraphPolicy):
-    """ARGG as a LeRobot policy (expects batches already normalised by its preprocessor).
-
-    Batch contract of ``forward`` (training): ``observation.graph.node_features`` (B, n_obs_steps, N, F),
-    ``observation.graph.node_positions`` (B, n_obs_steps, N, 3) [+ ``..._standardized`` (B, n_obs_steps, N, 3)],
-    ``action`` (B, horizon, A), ``action_is_pad`` (B, horizon) bool.
-    """
+    """ARGG as a LeRobot policy; batches as :class:`~lerobot_graphdiff.policies.graph_policy.GraphPolicy` says."""
 
     config_class = ARGGConfig
     name = "argg"
-
-    def __init__(self, config: ARGGConfig, dataset_meta=None, **kwargs):
-        super().__init__(config, dataset_meta=dataset_meta, **kwargs)
-        self.noise_scheduler = make_noise_scheduler(config)
-        self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
 
     def build_model(self, config: ARGGConfig) -> ARGGNetwork:
         return ARGGNetwork(config)
@@ -226,11 +216,7 @@ class ARGGPolicy(GraphPolicy):
         """Teacher-forced loss of every generation step (MSE of the trajectory, or the head's denoising loss);
         padded and known (inpainted) steps left out, every action entry weighted once."""
         model = self.model
-        actions, is_pad = batch[ACTION], batch[ACTION_IS_PAD]
-        if actions.shape[1] != self.config.horizon:
-            raise ValueError(
-                f"batch[{ACTION!r}] has {actions.shape[1]} steps, the config's horizon is {self.config.horizon}"
-            )
+        actions, is_pad = self.action_window(batch)
         graph = model.topology.graph()
         encoding = model.encoder(batch, model.topology, graph)
         film = model.film(encoding.graph)

@@ -9,7 +9,6 @@ parameters generated per graph from the graph embedding and the diffusion-step e
 from __future__ import annotations
 
 import torch
-from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_graphdiff.nn import (
@@ -23,8 +22,8 @@ from lerobot_graphdiff.nn import (
     apply_film,
     egcl_stack,
 )
-from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder, make_noise_scheduler
-from lerobot_graphdiff.policies.graph_policy import ACTION_IS_PAD, GraphPolicy
+from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder
+from lerobot_graphdiff.policies.graph_policy import GraphPolicy
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 
 
@@ -103,20 +102,10 @@ class GraphDDPMNetwork(nn.Module):
 
 
 class GraphDDPMPolicy(GraphPolicy):
-    """GraphDDPM as a LeRobot policy (expects batches already normalised by its preprocessor).
-
-    Batch contract of ``forward`` (training): ``observation.graph.node_features`` (B, n_obs_steps, N, F),
-    ``observation.graph.node_positions`` (B, n_obs_steps, N, 3) [+ ``..._standardized`` (B, n_obs_steps, N, 3)],
-    ``action`` (B, horizon, A), ``action_is_pad`` (B, horizon) bool.
-    """
+    """GraphDDPM as a LeRobot policy; batches as :class:`~lerobot_graphdiff.policies.graph_policy.GraphPolicy` says."""
 
     config_class = GraphDDPMConfig
     name = "graphddpm"
-
-    def __init__(self, config: GraphDDPMConfig, dataset_meta=None, **kwargs):
-        super().__init__(config, dataset_meta=dataset_meta, **kwargs)
-        self.noise_scheduler = make_noise_scheduler(config)
-        self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
 
     def build_model(self, config: GraphDDPMConfig) -> GraphDDPMNetwork:
         return GraphDDPMNetwork(config)
@@ -126,11 +115,7 @@ class GraphDDPMPolicy(GraphPolicy):
         model = self.model
         topology = model.topology
         graph = topology.graph()
-        actions, is_pad = batch[ACTION], batch[ACTION_IS_PAD]
-        if actions.shape[1] != self.config.horizon:
-            raise ValueError(
-                f"batch[{ACTION!r}] has {actions.shape[1]} steps, the config's horizon is {self.config.horizon}"
-            )
+        actions, is_pad = self.action_window(batch)
         clean = topology.actions_to_nodes(actions)
         noise = torch.randn_like(clean)
         timesteps = torch.randint(0, self.config.num_train_timesteps, (clean.shape[0],), device=clean.device)

@@ -4,7 +4,6 @@ regressor) collapses onto the modes' average."""
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
