@@ -68,12 +68,17 @@ class JobSize:
     """How big each stage is."""
 
     num_demos: int
-    train_steps: int
+    train_steps: int  # GraphDDPM's; other policies' in ``policy_train_steps``
     batch_size: int
     eval_episodes: int
     eval_batch_size: int
     episode_length: int | None  # None: the env's default (robomimic's rollout horizon)
     policy_overrides: tuple[str, ...] = ()
+    policy_train_steps: tuple[tuple[str, int], ...] = ()
+
+    def steps_for(self, policy: str) -> int:
+        """Training steps of ``policy`` at this size."""
+        return dict(self.policy_train_steps).get(policy, self.train_steps)
 
 
 # configs/graphddpm_lift.json (hidden 128) trains at ~0.09-0.11 s per step on 2 cores with cached items. Measured on
@@ -88,6 +93,8 @@ FULL = JobSize(
     eval_batch_size=10,
     episode_length=None,
     policy_overrides=(),
+    # ARGG (configs/argg_lift.json) trains at ~0.12-0.14 s per step here and is measured at 8000 steps.
+    policy_train_steps=(("argg", 8000),),
 )
 QUICK = JobSize(
     num_demos=4,
@@ -427,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     size = QUICK if args.quick else FULL
     num_demos = args.num_demos or size.num_demos
-    steps = args.train_steps or size.train_steps
+    steps = args.train_steps or size.steps_for(args.policy)
     episodes = args.eval_episodes or size.eval_episodes
     config = resolve_config(parser, args.config, args.policy, args.task)
     out = open_output_dir(parser, args.output_dir, "graphdiff-main", args.force)

@@ -87,18 +87,32 @@ def test_lerobot_train_with_policy_type(policy_type, lift_dataset, tmp_path, tin
 
 @pytest.mark.parametrize("policy_type", POLICIES)
 def test_lerobot_train_with_config_path(policy_type, lift_dataset, tmp_path, tiny_policy_flags):
+    """Every policy field of configs/<policy>_lift.json reaches the checkpoint's config.json (the tiny flags aside),
+    standardised positions reach the preprocessor, and the optimizer is the policy's fused preset."""
     config_path = REPO_ROOT / "configs" / f"{policy_type}_lift.json"
-    assert json.loads(config_path.read_text())["policy"]["type"] == policy_type
+    shipped = json.loads(config_path.read_text())["policy"]
+    assert shipped["type"] == policy_type
+    flags = tiny_policy_flags[policy_type]
     _train(
         [
             f"--config_path={config_path}",
             f"--dataset.repo_id={lift_dataset.repo_id}",
             f"--dataset.root={lift_dataset.root}",
-            *tiny_policy_flags[policy_type],
+            *flags,
         ],
         tmp_path / "run",
     )
-    _check_checkpoint(tmp_path / "run", lift_dataset.root, policy_type)
+    checkpoint = _check_checkpoint(tmp_path / "run", lift_dataset.root, policy_type)
+    saved = json.loads((checkpoint / "config.json").read_text())
+    overridden = {flag.split("=")[0].removeprefix("--policy.") for flag in flags}
+    for key, value in shipped.items():
+        if key not in overridden:
+            assert saved[key] == value, f"{key}: {config_path.name} says {value!r}, config.json {saved[key]!r}"
+    steps = json.loads((checkpoint / "policy_preprocessor.json").read_text())["steps"]
+    graph_step = next(step["config"] for step in steps if step.get("class", "").endswith("GraphObservationProcessorStep"))
+    assert shipped["standardized_positions"] and len(graph_step["node_mean"]) == 10
+    train_config = json.loads((checkpoint / "train_config.json").read_text())
+    assert train_config["optimizer"]["type"] == "adamw_fused"
 
 
 def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_flags):
