@@ -37,6 +37,15 @@ def ensure_topology(config: GraphPolicyConfig, dataset_meta=None) -> None:
     config.graph_topology = read_topology(dataset_meta.root)
 
 
+def weighted_mse(prediction: Tensor, target: Tensor, weight: Tensor, reduction: str = "mean") -> Tensor:
+    """Mean squared error weighted by ``weight`` (same shape; 0 leaves an entry out): one value, or one per sample
+    with ``reduction="none"``."""
+    squared_error = (prediction - target).pow(2) * weight
+    if reduction == "none":
+        return squared_error.flatten(1).sum(1) / weight.flatten(1).sum(1).clamp(min=1e-6)
+    return squared_error.sum() / weight.sum().clamp(min=1e-6)
+
+
 class GraphPolicy(PreTrainedPolicy):
     """Base of the graph policies (expects batches already normalised by the policy's preprocessor).
 

@@ -30,7 +30,7 @@ from lerobot_graphdiff.nn import (
 )
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
 from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder
-from lerobot_graphdiff.policies.graph_policy import ACTION_IS_PAD, GraphPolicy
+from lerobot_graphdiff.policies.graph_policy import ACTION_IS_PAD, GraphPolicy, weighted_mse
 
 ROLE_OBJECT, ROLE_GENERATED, ROLE_QUERY, ROLE_PENDING = range(4)
 
@@ -232,10 +232,7 @@ class ARGGPolicy(GraphPolicy):
         weight = ~is_pad if known is None else ~is_pad & ~known  # (B, H)
         weight = weight.unsqueeze(1) * model.topology.node_weight[model.order].view(1, -1, 1)  # (B, K, H)
         weight = weight.to(prediction.dtype)
-        squared_error = (prediction - target).pow(2) * weight
-        if reduction == "none":
-            return squared_error.flatten(1).sum(1) / weight.flatten(1).sum(1).clamp(min=1e-6), {}
-        return squared_error.sum() / weight.sum().clamp(min=1e-6), {}
+        return weighted_mse(prediction, target, weight, reduction), {}
 
     def _denoising_prediction(self, readout: Tensor, clean: Tensor, known: Tensor | None) -> tuple[Tensor, Tensor]:
         """One random diffusion step per (sample, node): the head's prediction and its target."""

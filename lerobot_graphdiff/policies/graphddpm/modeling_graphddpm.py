@@ -23,7 +23,7 @@ from lerobot_graphdiff.nn import (
     egcl_stack,
 )
 from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder
-from lerobot_graphdiff.policies.graph_policy import GraphPolicy
+from lerobot_graphdiff.policies.graph_policy import GraphPolicy, weighted_mse
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 
 
@@ -129,12 +129,7 @@ class GraphDDPMPolicy(GraphPolicy):
         if known is not None:
             mask = mask & ~known.unsqueeze(1)
         mask = mask.to(prediction.dtype).expand_as(prediction)
-        squared_error = (prediction - target).pow(2) * mask
-        per_sample = squared_error.flatten(1).sum(1) / mask.flatten(1).sum(1).clamp(min=1.0)
-        if reduction == "none":
-            return per_sample, {}
-        loss = squared_error.sum() / mask.sum().clamp(min=1.0)
-        return loss, {}
+        return weighted_mse(prediction, target, mask, reduction), {}
 
     def sample(
         self,
