@@ -102,15 +102,10 @@ class TwoModeToy:
 
     MODE = 0.6
 
-    def __init__(self, horizon: int = 8, seed: int = 0):
+    def __init__(self, horizon: int = 8):
         self.spec = get_task_spec("Lift")
         self.horizon = horizon
-        g = torch.Generator().manual_seed(seed)
-        n = self.spec.num_nodes
-        self.observation = {
-            OBS_NODE_FEATURES: torch.randn(1, 1, n, 7, generator=g),
-            OBS_NODE_POSITIONS: torch.randn(1, 1, n, 3, generator=g),
-        }
+        self.observation = None  # drawn from the global random stream by the first train()
 
     def configure(self, config):
         """Set the toy's graph and features on a graph policy config (n_obs_steps=1)."""
@@ -125,6 +120,9 @@ class TwoModeToy:
 
     def train(self, policy, steps: int, lr: float, batch_size: int = 64) -> None:
         optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=lr)
+        if self.observation is None:
+            n = self.spec.num_nodes
+            self.observation = {OBS_NODE_FEATURES: torch.randn(1, 1, n, 7), OBS_NODE_POSITIONS: torch.randn(1, 1, n, 3)}
         observation = {k: v.expand(batch_size, -1, -1, -1) for k, v in self.observation.items()}
         policy.train()
         for _ in range(steps):
@@ -139,8 +137,7 @@ class TwoModeToy:
         policy.eval()
 
     def sample(self, policy, num_samples: int = 200) -> torch.Tensor:
-        """(num_samples, n_action_steps, A) chunks for the toy observation."""
-        torch.manual_seed(0)
+        """(num_samples, n_action_steps, A) chunks for the toy observation (continuing the global random stream)."""
         return policy.predict_action_chunk({k: v.expand(num_samples, -1, -1, -1) for k, v in self.observation.items()})
 
     def fractions(self, values: torch.Tensor) -> tuple[float, float, float]:
