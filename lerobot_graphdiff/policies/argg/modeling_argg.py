@@ -280,6 +280,8 @@ class ARGGPolicy(GraphPolicy):
         values = torch.zeros(b, topology.num_nodes, self.config.horizon, device=device)
         generated = torch.zeros_like(values)
         clamp = topology.actions_to_nodes(known_actions).float() if known is not None else None
+        if self.config.head == "diffusion":
+            self.noise_scheduler.set_timesteps(self.num_inference_steps)  # once per chunk, shared by every node
         for step in range(model.num_steps):
             node = model.order[step]
             readout = model.readouts(values, known, model.order.new_tensor([step]), encoding, film, graph)[:, 0]
@@ -299,7 +301,6 @@ class ARGGPolicy(GraphPolicy):
         b, device = readout.shape[0], readout.device
         sample = noise if noise is not None else torch.randn(b, self.config.horizon, device=device)
         sample = sample.float()
-        self.noise_scheduler.set_timesteps(self.num_inference_steps)
         timesteps = self.noise_scheduler.timesteps
         # The condition of every reverse step, computed once for the node: step embedding + projected readout.
         conditions = head.step_encoder(timesteps.to(device)).unsqueeze(1) + head.condition(readout).unsqueeze(0)
