@@ -13,7 +13,8 @@ and ``â_k`` sample k (both in dataset units, i.e. after the policy's postproces
 - ``inference_ms``: median wall time of one ``predict_action_chunk`` call for a single observation.
 
 Held-out episodes are those converted from robomimic's ``mask/valid`` demos (recorded by graphdiff-convert);
-training windows are never used.
+training windows are never used. Each window reaches the policy as a training item does (observation history and
+action window), so a policy that inpaints its executed actions is scored with them, as in simulation.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_graphdiff.graph.features import CONVERSION_INFO_FILE
+from lerobot_graphdiff.graph.features import ACTION, ACTION_IS_PAD, CONVERSION_INFO_FILE
 
 
 @dataclass
@@ -120,7 +121,7 @@ def load_policy(checkpoint: str | Path, device: str = "cpu"):
     return policy, pre, post
 
 
-def _observation_batch(item: dict, keys: list[str], repeats: int) -> dict:
+def _repeated(item: dict, keys: list[str], repeats: int) -> dict:
     return {k: item[k].unsqueeze(0).repeat(repeats, *([1] * item[k].dim())) for k in keys}
 
 
@@ -134,20 +135,32 @@ def evaluate_trajectory_metrics(
     seed: int = 0,
     device: str = "cpu",
 ) -> TrajectoryMetrics:
-    from lerobot.datasets.factory import resolve_delta_timestamps
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-
+    """The metrics of a saved checkpoint on the ``split`` episodes of ``root`` (refused if it trained on them)."""
     root = Path(root)
     repo_id = repo_id or f"local/{root.name}"
     episodes = episodes_in_mask(root, split)
     check_not_trained_on(Path(checkpoint), root, repo_id, episodes)
     policy, pre, post = load_policy(checkpoint, device)
+    return score_policy(policy, pre, post, root, repo_id, episodes, num_samples, stride, seed)
+
+
+def score_policy(
+    policy, pre, post, root: Path, repo_id: str, episodes: list[int], num_samples: int = 8, stride: int = 10, seed: int = 0
+) -> TrajectoryMetrics:
+    """The metrics of ``policy`` (with its pre/postprocessor) on ``episodes``.
+
+    Each window is the dataset item as training sees it: the observation history and the ``action`` window with
+    its padding mask, so a policy that inpaints its executed actions gets them as in simulation. The chunk
+    returned from the current step is scored against the window's valid actions from that step on.
+    """
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
     meta = LeRobotDatasetMetadata(repo_id, root=root)
-    delta = resolve_delta_timestamps(policy.config, meta) or {}
-    delta.pop("action", None)  # ground truth is read per window below, aligned with the returned chunk
-    dataset = LeRobotDataset(repo_id, root=root, episodes=episodes, delta_timestamps=delta or None)
-    obs_keys = list(policy.config.input_features)
-    actions = np.stack(dataset.hf_dataset.with_format("numpy")["action"]).astype(np.float64)
+    delta = resolve_delta_timestamps(policy.config, meta)
+    dataset = LeRobotDataset(repo_id, root=root, episodes=episodes, delta_timestamps=delta)
+    keys = [*policy.config.input_features, ACTION, ACTION_IS_PAD]
+    current = policy.config.n_obs_steps - 1
     episode_of = np.asarray(dataset.hf_dataset["episode_index"])
 
     torch.manual_seed(seed)
@@ -156,20 +169,21 @@ def evaluate_trajectory_metrics(
         rows = np.flatnonzero(episode_of == ep)
         for offset in range(0, len(rows), stride):
             item = dataset[int(rows[offset])]
-            policy.reset()
-            single = pre(_observation_batch(item, obs_keys, 1))
             with torch.no_grad():
+                policy.reset()
                 t0 = time.perf_counter()
-                policy.predict_action_chunk(single)
+                policy.predict_action_chunk(pre(_repeated(item, keys, 1)))
                 times.append(time.perf_counter() - t0)
                 policy.reset()
-                chunk = post(policy.predict_action_chunk(pre(_observation_batch(item, obs_keys, num_samples))))
+                chunk = post(policy.predict_action_chunk(pre(_repeated(item, keys, num_samples))))
             pred = chunk.detach().cpu().numpy().astype(np.float64)  # (K, L, A)
-            length = min(pred.shape[1], len(rows) - offset)
-            window = window_metrics(pred[:, :length], actions[rows[offset : offset + length]])
+            executed = slice(current, current + pred.shape[1])
+            valid = ~item[ACTION_IS_PAD][executed].numpy()
+            truth = item[ACTION][executed].numpy().astype(np.float64)[valid]  # padding only at the end
+            window = window_metrics(pred[:, : len(truth)], truth)
             errors.extend(window.sample_errors.tolist())
             variances.append(window.waypoint_variance)
-            if length > 1:
+            if len(truth) > 1:
                 smooth.append(window.smoothness)
                 smooth_gt.append(window.smoothness_ground_truth)
     errors = np.asarray(errors)

@@ -17,15 +17,26 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+
 from lerobot_graphdiff.graph.spec import NODE_FEATURE_NAMES, TaskGraphSpec
 
-OBS_STATE = "observation.state"
-OBS_ENV_STATE = "observation.environment_state"
+__all__ = [
+    "ACTION",
+    "ACTION_IS_PAD",
+    "OBS_ENV_STATE",
+    "OBS_STATE",
+    "OBS_NODE_POSITIONS",
+    "OBS_NODE_FEATURES",
+    "OBS_NODE_POSITIONS_STANDARDIZED",
+]
+
 OBS_NODE_POSITIONS = "observation.graph.node_positions"
 OBS_NODE_FEATURES = "observation.graph.node_features"
 # Made by the policies' preprocessor (not a dataset column): node positions standardised per node and axis.
 OBS_NODE_POSITIONS_STANDARDIZED = "observation.graph.node_positions_standardized"
-ACTION = "action"
+# Added by LeRobotDataset to a windowed item: which steps of the action window lie past the episode's end.
+ACTION_IS_PAD = f"{ACTION}_is_pad"
 
 TOPOLOGY_FILE = "meta/graph_topology.json"
 # Written by graphdiff-convert: source file, demo and robomimic masks of every episode (train/valid split).

@@ -69,8 +69,10 @@ class GraphPolicyConfig(PreTrainedConfig):
             "ACTION": NormalizationMode.MIN_MAX,
         }
     )
-    # As LeRobot's diffusion: do not sample windows that would be mostly padding at the end of an episode.
-    drop_n_last_frames: int = 7
+    # Frames at each episode's end that training never samples; None: derived as LeRobot's diffusion does,
+    # horizon - n_action_steps - n_obs_steps + 1 (at least 0). The loss masks padded steps, so a window that
+    # runs past the episode's end still teaches its valid steps.
+    drop_n_last_frames: int | None = None
 
     graph_topology: dict | None = None
 
@@ -137,6 +139,10 @@ class GraphPolicyConfig(PreTrainedConfig):
                 f"n_action_steps={self.n_action_steps} does not fit: the chunk starts at the current step, so "
                 f"n_action_steps must be <= horizon - n_obs_steps + 1 = {self.horizon - self.n_obs_steps + 1}"
             )
+        if self.drop_n_last_frames is None:
+            self.drop_n_last_frames = max(0, self.horizon - self.n_action_steps - self.n_obs_steps + 1)
+        elif self.drop_n_last_frames < 0:
+            raise ValueError(f"drop_n_last_frames must be >= 0 (or None to derive it), got {self.drop_n_last_frames}")
         self._check_choice("noise_scheduler_type", NOISE_SCHEDULERS)
         self._check_choice("beta_schedule", BETA_SCHEDULES)
         self._check_choice("prediction_type", PREDICTION_TYPES)

@@ -18,11 +18,9 @@ from lerobot.policies.utils import populate_queues
 from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
-from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, read_topology
+from lerobot_graphdiff.graph.features import ACTION_IS_PAD, OBS_NODE_FEATURES, read_topology
 from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
 from lerobot_graphdiff.policies.graph_model import make_noise_scheduler
-
-ACTION_IS_PAD = "action_is_pad"
 
 
 def ensure_topology(config: GraphPolicyConfig, dataset_meta=None) -> None:

@@ -8,13 +8,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
 from lerobot_graphdiff.evaluation.trajectory_metrics import (
     episodes_in_mask,
     evaluate_trajectory_metrics,
     main,
+    score_policy,
     window_metrics,
 )
+from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
+
+OBS_KEYS = (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)
 
 
 def test_window_metrics_definitions():
@@ -94,3 +101,36 @@ def test_checkpoint_trained_on_validation_episodes_is_refused(lift_dataset, tiny
     with pytest.raises(ValueError, match="validation included"):
         evaluate_trajectory_metrics(leaked, lift_dataset.root, lift_dataset.repo_id)
     assert main(["--checkpoint", str(leaked), "--root", str(lift_dataset.root), "--repo-id", lift_dataset.repo_id]) == 2
+
+
+class _ReplayOracle:
+    """A 'policy' returning the dataset's own action window from the current step (``shift`` steps late)."""
+
+    def __init__(self, config, shift: int = 0):
+        self.config, self.shift = config, shift
+
+    def reset(self):
+        pass
+
+    def predict_action_chunk(self, batch):
+        start = self.config.n_obs_steps - 1 + self.shift
+        return batch[ACTION][:, start : start + self.config.n_action_steps]
+
+
+@pytest.mark.parametrize(("shift", "expect_zero"), [(0, True), (1, False)])
+def test_a_ground_truth_oracle_scores_zero_and_a_shifted_one_does_not(lift_dataset, shift, expect_zero):
+    """The scored chunk and the ground truth are aligned: replaying the window scores MSE 0, one step late not."""
+    config = GraphDDPMConfig(horizon=16, n_action_steps=8, n_obs_steps=2)
+    meta = LeRobotDatasetMetadata(lift_dataset.repo_id, root=lift_dataset.root)
+    config.input_features = {k: PolicyFeature(FeatureType.STATE, tuple(meta.features[k]["shape"])) for k in OBS_KEYS}
+    valid = episodes_in_mask(lift_dataset.root, "valid")
+    identity = lambda batch: batch  # noqa: E731  (the oracle works in dataset units)
+    metrics = score_policy(
+        _ReplayOracle(config, shift), identity, identity, lift_dataset.root, lift_dataset.repo_id, valid, 2, 7
+    )
+    assert metrics.num_windows > 0 and metrics.waypoint_variance == 0.0
+    if expect_zero:
+        assert metrics.mse == 0.0
+        assert metrics.smoothness == pytest.approx(metrics.smoothness_ground_truth)
+    else:
+        assert metrics.mse > 1e-4

@@ -14,9 +14,9 @@ generator passes.
 from __future__ import annotations
 
 import torch
-from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
+from lerobot_graphdiff.graph.features import ACTION, ACTION_IS_PAD
 from lerobot_graphdiff.nn import (
     DiffusionStepEncoder,
     FiLM,
@@ -30,7 +30,7 @@ from lerobot_graphdiff.nn import (
 )
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
 from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder
-from lerobot_graphdiff.policies.graph_policy import ACTION_IS_PAD, GraphPolicy, weighted_mse
+from lerobot_graphdiff.policies.graph_policy import GraphPolicy, weighted_mse
 
 ROLE_OBJECT, ROLE_GENERATED, ROLE_QUERY, ROLE_PENDING = range(4)
 

@@ -95,10 +95,12 @@ class GraphDDPMNetwork(nn.Module):
         )
 
     def predict(self, noisy: Tensor, timesteps: Tensor, encoding: GraphEncoding, graph: GraphStructure) -> Tensor:
-        """Noise (or sample) prediction (B, N, H); only action-carrying nodes see a trajectory."""
-        noisy = noisy * self.topology.action_node_mask.view(1, -1, 1)
+        """Noise (or sample) prediction (B, horizon, A) for noisy actions (B, horizon, A): each action-carrying
+        node sees its entry's trajectory, and the nodes sharing an entry are averaged into its prediction."""
+        nodes = self.topology.actions_to_nodes(noisy)
         film = self.film(encoding.graph, self.step_encoder(timesteps))
-        return self.noise_predictor(noisy, encoding, film, self.topology.edge_type, graph)
+        prediction = self.noise_predictor(nodes, encoding, film, self.topology.edge_type, graph)
+        return self.topology.nodes_to_actions(prediction)
 
 
 class GraphDDPMPolicy(GraphPolicy):
@@ -111,24 +113,26 @@ class GraphDDPMPolicy(GraphPolicy):
         return GraphDDPMNetwork(config)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
-        """DDPM loss on the action-carrying nodes, padded and inpainted steps left out."""
+        """DDPM loss per action entry, padded and inpainted steps left out.
+
+        The chain runs over the (B, horizon, A) action entries: nodes that carry the same entry (a robot's two
+        fingers, one gripper command) see the same noisy value, and their predictions are averaged into the
+        entry's, so one entry is one random variable and weighs once in the loss.
+        """
         model = self.model
         topology = model.topology
         graph = topology.graph()
         actions, is_pad = self.action_window(batch)
-        clean = topology.actions_to_nodes(actions)
-        noise = torch.randn_like(clean)
-        timesteps = torch.randint(0, self.config.num_train_timesteps, (clean.shape[0],), device=clean.device)
-        noisy = self.noise_scheduler.add_noise(clean, noise, timesteps)
+        noise = torch.randn_like(actions)
+        timesteps = torch.randint(0, self.config.num_train_timesteps, (actions.shape[0],), device=actions.device)
+        noisy = self.noise_scheduler.add_noise(actions, noise, timesteps)
         known = self.known_steps(is_pad)
         if known is not None:
-            noisy = torch.where(known.unsqueeze(1), clean, noisy)
+            noisy = torch.where(known.unsqueeze(-1), actions, noisy)
         prediction = model.predict(noisy, timesteps, model.encoder(batch, topology, graph), graph)
-        target = noise if self.config.prediction_type == "epsilon" else clean
-        mask = topology.action_node_mask.view(1, -1, 1) & ~is_pad.unsqueeze(1)
-        if known is not None:
-            mask = mask & ~known.unsqueeze(1)
-        mask = mask.to(prediction.dtype).expand_as(prediction)
+        target = noise if self.config.prediction_type == "epsilon" else actions
+        mask = ~is_pad if known is None else ~is_pad & ~known
+        mask = mask.unsqueeze(-1).to(prediction.dtype).expand_as(prediction)
         return weighted_mse(prediction, target, mask, reduction), {}
 
     def sample(
@@ -140,8 +144,8 @@ class GraphDDPMPolicy(GraphPolicy):
     ) -> Tensor:
         """Run the reverse chain; returns the whole (B, horizon, A) normalised window.
 
-        ``noise`` (B, N, horizon) is the initial sample. The chain (sample, scheduler steps) stays in float32
-        under autocast; only the network runs in the autocast dtype.
+        ``noise`` (B, horizon, A) is the initial sample (one value per action entry). The chain (sample,
+        scheduler steps) stays in float32 under autocast; only the network runs in the autocast dtype.
         """
         model = self.inference_model
         topology = model.topology
@@ -149,11 +153,12 @@ class GraphDDPMPolicy(GraphPolicy):
         encoding = model.encoder(observation, topology, graph)
         b = encoding.nodes.shape[0]
         device = encoding.nodes.device
-        sample = noise if noise is not None else torch.randn(b, topology.num_nodes, self.config.horizon, device=device)
+        shape = (b, self.config.horizon, self.config.action_feature.shape[0])
+        sample = noise if noise is not None else torch.randn(shape, device=device)
         sample = sample.float()
         clamp = None
         if known is not None:
-            clamp = (known.unsqueeze(1), topology.actions_to_nodes(known_actions).float())
+            clamp = (known.unsqueeze(-1), known_actions.float())
         self.noise_scheduler.set_timesteps(self.num_inference_steps)
         for t in self.noise_scheduler.timesteps:
             if clamp is not None:
@@ -163,4 +168,4 @@ class GraphDDPMPolicy(GraphPolicy):
             sample = self.noise_scheduler.step(prediction, t, sample).prev_sample
         if clamp is not None:
             sample = torch.where(clamp[0], clamp[1], sample)
-        return topology.nodes_to_actions(sample)
+        return sample

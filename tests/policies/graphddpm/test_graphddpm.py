@@ -150,6 +150,61 @@ def test_forward_loss_ignores_padded_steps_and_object_nodes(tiny):
     assert per_sample.shape == (len(raw[ACTION]),)
 
 
+def _finger_nodes(policy) -> list[int]:
+    """Indices of the nodes that carry the gripper entry (the two fingers)."""
+    topology = policy.config.graph_topology
+    gripper = max(topology["action_index"])
+    return [n for n, entry in enumerate(topology["action_index"]) if entry == gripper]
+
+
+def test_fingers_share_one_noisy_gripper_entry_and_it_weighs_once(tiny):
+    """The two finger nodes carry one gripper command: the chain gives them the same noisy value in training and
+    sampling (one random variable), and the loss counts the entry once, like any arm joint."""
+    policy, pre, _, raw = tiny
+    batch = _processed(pre, raw)
+    fingers = _finger_nodes(policy)
+    assert len(fingers) == 2
+    inputs = []
+    handle = policy.model.noise_predictor.register_forward_hook(lambda m, args, out: inputs.append(args[0]))
+    ema_handle = policy.ema_model.noise_predictor.register_forward_hook(lambda m, args, out: inputs.append(args[0]))
+    try:
+        policy.train()
+        torch.manual_seed(0)
+        loss, _ = policy.forward(batch)
+        policy.eval()
+        _chunk(policy, batch)
+    finally:
+        handle.remove()
+        ema_handle.remove()
+    assert len(inputs) == 1 + policy.num_inference_steps
+    for noisy in inputs:  # (B, N, H)
+        torch.testing.assert_close(noisy[:, fingers[0]], noisy[:, fingers[1]], rtol=0, atol=0)
+    # Weight of each entry in the loss: d loss / d (squared error of entry a) is equal for every entry.
+    policy.train()
+    captured = {}
+
+    def keep_output(module, args, output):
+        output.retain_grad()
+        captured["prediction"] = output
+
+    handle = policy.model.noise_predictor.register_forward_hook(keep_output)
+    try:
+        unpadded = {**batch, "action_is_pad": torch.zeros_like(batch["action_is_pad"])}
+        torch.manual_seed(0)
+        policy.forward(unpadded)[0].backward()
+    finally:
+        handle.remove()
+        policy.zero_grad()
+        policy.eval()
+    grad = captured["prediction"].grad.abs().sum(dim=(0, 2))  # per node
+    arm = grad[: fingers[0]]
+    assert (arm > 0).all()
+    finger_total = grad[fingers].sum()
+    assert 0.2 * arm.mean() < finger_total < 5 * arm.mean(), (grad, "the gripper entry weighs like one joint")
+    # each finger gets half of the entry's gradient (the prediction is their mean)
+    torch.testing.assert_close(grad[fingers[0]], grad[fingers[1]], rtol=0.5, atol=0)
+
+
 def test_deterministic_with_fixed_seed(tiny):
     policy, pre, _, raw = tiny
     batch = _processed(pre, raw)

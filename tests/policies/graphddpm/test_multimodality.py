@@ -40,3 +40,7 @@ def test_two_action_modes_are_both_sampled(two_mode_toy, edge_directions):
     # every joint of a sample follows the same mode (the global context in the noise predictor)
     joint_means = samples[..., :7].mean(dim=1)
     assert ((joint_means > 0).all(1) | (joint_means < 0).all(1)).float().mean() > 0.9
+    # the gripper (one entry, carried by both fingers) lies on a mode too, the arm's: never half-closed
+    gripper = samples[..., 7].mean(dim=1)
+    assert toy.fractions(gripper)[2] < 0.1, f"half-closed gripper commands: {gripper.tolist()}"
+    assert ((gripper > 0) == (per_sample > 0)).float().mean() > 0.9, "the gripper follows the arm's mode"

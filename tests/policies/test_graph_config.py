@@ -1,0 +1,50 @@
+"""GraphPolicyConfig: fields derived from the time layout, on a real Lift dataset."""
+
+from __future__ import annotations
+
+import pytest
+from lerobot.datasets import LeRobotDataset
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.datasets.sampler import EpisodeAwareSampler
+
+from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
+from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
+
+
+@pytest.mark.parametrize("config_class", [GraphDDPMConfig, ARGGConfig])
+@pytest.mark.parametrize(
+    ("horizon", "n_action_steps", "n_obs_steps", "expected"), [(16, 8, 2, 7), (16, 15, 2, 0), (8, 4, 1, 4)]
+)
+def test_drop_n_last_frames_is_derived_as_lerobot_diffusion(config_class, horizon, n_action_steps, n_obs_steps, expected):
+    config = config_class(horizon=horizon, n_action_steps=n_action_steps, n_obs_steps=n_obs_steps)
+    assert config.drop_n_last_frames == expected
+    assert config_class(horizon=16, n_action_steps=15, drop_n_last_frames=3).drop_n_last_frames == 3
+    with pytest.raises(ValueError, match="drop_n_last_frames"):
+        config_class(drop_n_last_frames=-1)
+
+
+def test_with_15_executed_actions_every_window_that_teaches_an_executed_action_is_sampled(lift_random_dataset):
+    """The frames lerobot-train's sampler leaves out are exactly those whose executed chunk has no valid action.
+
+    With horizon 16, 2 observation steps and 15 executed actions the executed chunk starts at the current frame,
+    so every frame's window teaches at least its first executed action (the loss masks the padded rest): none
+    may be dropped. The former constant 7 dropped the last 7 frames of each episode, valid windows all.
+    """
+    config = GraphDDPMConfig(horizon=16, n_action_steps=15, n_obs_steps=2)
+    meta = lift_random_dataset.meta
+    windowed = LeRobotDataset(
+        lift_random_dataset.repo_id, root=lift_random_dataset.root, delta_timestamps=resolve_delta_timestamps(config, meta)
+    )
+    sampler = EpisodeAwareSampler(
+        meta.episodes["dataset_from_index"],
+        meta.episodes["dataset_to_index"],
+        drop_n_last_frames=config.drop_n_last_frames,
+        shuffle=False,
+    )
+    sampled = set(sampler)
+    current = config.n_obs_steps - 1
+    for index in range(len(windowed)):
+        executed_pad = windowed[index]["action_is_pad"][current : current + config.n_action_steps]
+        assert (index in sampled) == bool((~executed_pad).any()), index
+    last_frames = [int(i) - 1 for i in meta.episodes["dataset_to_index"]]
+    assert set(last_frames) <= sampled
