@@ -5,6 +5,11 @@ only the dataset factory wrapped so that datasets without cameras are served fro
 :class:`~lerobot_graphdiff.training.cached_dataset.CachedFrameDataset` (GraphDDPM on Lift: 410-470 instead of
 57-79 samples/s on 2 CPU cores, where LeRobotDataset's window construction is the bottleneck). Datasets with
 cameras are passed through unchanged.
+
+One departure, for exact resumes: LeRobot restores the random state of a checkpoint before it builds the data
+iterator, whose base seed then takes one draw from torch's global generator that the uninterrupted run took at
+step 0. The resumed run's diffusion noise and timesteps were one draw off (different losses from step 4 on).
+Here the first data iterator of a resumed run leaves the restored stream as it found it.
 """
 
 from __future__ import annotations
@@ -25,12 +30,43 @@ def _cached_factory(make_train_eval_datasets):
     return make_cached
 
 
+def _keep_random_stream_on_resume(lerobot_train) -> None:
+    """After ``load_training_state`` (called on resume only), the next DataLoader iterator made restores torch's
+    CPU random state after drawing its base seed."""
+    import torch
+
+    load_training_state = lerobot_train.load_training_state
+    restored = {"pending": False}
+
+    @functools.wraps(load_training_state)
+    def load_and_mark(*args, **kwargs):
+        result = load_training_state(*args, **kwargs)
+        restored["pending"] = True
+        return result
+
+    make_iterator = torch.utils.data.DataLoader.__iter__
+
+    @functools.wraps(make_iterator)
+    def iterator_keeping_restored_state(self):
+        if not restored["pending"]:
+            return make_iterator(self)
+        restored["pending"] = False
+        state = torch.get_rng_state()
+        iterator = make_iterator(self)
+        torch.set_rng_state(state)
+        return iterator
+
+    lerobot_train.load_training_state = load_and_mark
+    torch.utils.data.DataLoader.__iter__ = iterator_keeping_restored_state
+
+
 def main() -> None:
     from lerobot.scripts import lerobot_train
 
     import lerobot_graphdiff  # noqa: F401  registers the graphddpm policy and the robosuite env
 
     lerobot_train.make_train_eval_datasets = _cached_factory(lerobot_train.make_train_eval_datasets)
+    _keep_random_stream_on_resume(lerobot_train)
     lerobot_train.main()
 
 

@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
+from safetensors.torch import load_file
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 ARGS = [
@@ -37,33 +39,66 @@ def _train(script: str, args: list[str]) -> str:
     return log
 
 
-def _run(script: str, dataset, output_dir: Path, flags: list[str]) -> tuple[str, list[float]]:
+def _run(script: str, dataset, output_dir: Path, flags: list[str], steps: int = 4) -> tuple[str, list[float]]:
     log = _train(
         script,
         [*ARGS, *flags, f"--dataset.repo_id={dataset.repo_id}", f"--dataset.root={dataset.root}",
          f"--output_dir={output_dir}"],
     )  # fmt: skip
-    checkpoint = output_dir / "checkpoints" / "000004" / "pretrained_model"
+    checkpoint = output_dir / "checkpoints" / f"{steps:06d}" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file() and (checkpoint / "policy_preprocessor.json").is_file()
-    return log, [float(x) for x in re.findall(r"step:\d+ .*?loss:([0-9.]+)", log)]
+    return log, _losses(log)
 
 
-def test_same_losses_as_lerobot_train(lift_dataset, tmp_path, tiny_graphddpm_flags):
-    cached_log, cached = _run("graphdiff-train", lift_dataset, tmp_path / "cached", tiny_graphddpm_flags)
-    _, plain = _run("lerobot-train", lift_dataset, tmp_path / "plain", tiny_graphddpm_flags)
+def _losses(log: str) -> list[float]:
+    return [float(x) for x in re.findall(r"step:\d+ .*?loss:([0-9.]+)", log)]
+
+
+def _assert_same_tensors(a: Path, b: Path) -> int:
+    """Every tensor of safetensors file ``a`` equals ``b``'s (same keys); the number of tensors."""
+    left, right = load_file(a), load_file(b)
+    assert sorted(left) == sorted(right)
+    for key in left:
+        torch.testing.assert_close(left[key], right[key], rtol=0, atol=0, msg=f"{a.name}: {key}")
+    return len(left)
+
+
+def test_same_checkpoint_as_lerobot_train(lift_dataset, tmp_path, tiny_graphddpm_flags):
+    """With ``--dataset.episodes`` as graphdiff-main passes it: same losses and bit-identical checkpoint tensors."""
+    episodes = ["--dataset.episodes=[0,2]"]
+    cached_log, cached = _run("graphdiff-train", lift_dataset, tmp_path / "cached", [*tiny_graphddpm_flags, *episodes])
+    _, plain = _run("lerobot-train", lift_dataset, tmp_path / "plain", [*tiny_graphddpm_flags, *episodes])
     assert "Cached" in cached_log and "dataset items in memory" in cached_log
     assert len(cached) == len(plain) == 4
     assert cached == plain  # same seed, same items in the same order: identical training
+    checkpoint = Path("checkpoints") / "000004"
+    for name in ("pretrained_model/model.safetensors", "training_state/optimizer_state.safetensors"):
+        _assert_same_tensors(tmp_path / "cached" / checkpoint / name, tmp_path / "plain" / checkpoint / name)
 
 
-def test_resume_restores_the_fused_optimizer(lift_dataset, tmp_path, tiny_graphddpm_flags):
-    """A checkpoint's train config names the plugin's ``adamw_fused`` optimizer; --resume parses it, reloads the
-    optimizer state and carries on from step 4."""
+def test_a_resumed_run_equals_an_uninterrupted_one(lift_dataset, tmp_path, tiny_graphddpm_flags):
+    """A 6-step run stopped after its step-3 checkpoint and resumed (--resume, the fused optimizer reloaded) ends
+    with the uninterrupted run's weights, EMA weights, optimizer state and losses."""
     out = tmp_path / "run"
-    _run("graphdiff-train", lift_dataset, out, tiny_graphddpm_flags)
-    train_config = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    log, losses = _run("graphdiff-train", lift_dataset, out, [*tiny_graphddpm_flags, "--steps=6", "--save_freq=3"], 6)
+    checkpoints = out / "checkpoints"
+    uninterrupted = tmp_path / "uninterrupted"
+    (checkpoints / "000006").rename(uninterrupted)  # as if the run had stopped after step 3
+    (checkpoints / "last").unlink()
+    (checkpoints / "last").symlink_to("000003")
+    train_config = checkpoints / "000003" / "pretrained_model" / "train_config.json"
     assert '"type": "adamw_fused"' in train_config.read_text()
-    log = _train("graphdiff-train", [f"--config_path={train_config}", "--resume=true", "--steps=6", "--save_freq=6"])
-    steps = [int(x) for x in re.findall(r"step:(\d+) .*?loss:", log)]
-    assert steps == [5, 6], log[-2000:]
-    assert (out / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors").is_file()
+    resumed_log = _train("graphdiff-train", [f"--config_path={train_config}", "--resume=true"])
+    steps = [int(x) for x in re.findall(r"step:(\d+) .*?loss:", resumed_log)]
+    assert steps == [4, 5, 6], resumed_log[-2000:]
+    assert _losses(resumed_log) == losses[3:]
+    tensors = _assert_same_tensors(
+        uninterrupted / "pretrained_model/model.safetensors", checkpoints / "000006/pretrained_model/model.safetensors"
+    )
+    assert tensors > 0
+    _assert_same_tensors(
+        uninterrupted / "training_state/optimizer_state.safetensors",
+        checkpoints / "000006/training_state/optimizer_state.safetensors",
+    )
+    weights = load_file(checkpoints / "000006/pretrained_model/model.safetensors")
+    assert any(key.startswith("ema_model.") for key in weights), "the EMA weights are part of the checkpoint"
