@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
+from pathlib import Path
 
 import gymnasium as gym
 from lerobot.configs import PolicyFeature
@@ -46,6 +47,8 @@ class RobosuiteEnvConfig(EnvConfig):
     render_skybox: bool = False
     render_antialiasing: bool = False
     hard_reset: bool = False
+    init_states: str | None = None
+    init_states_filter: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -62,6 +65,8 @@ class RobosuiteEnvConfig(EnvConfig):
             self.episode_length = DEFAULT_EPISODE_LENGTHS[self.task]
         if self.episode_length <= 0:
             raise ValueError(f"--env.episode_length must be positive, got {self.episode_length}")
+        if self.init_states is not None and not Path(self.init_states).is_file():
+            raise FileNotFoundError(f"--env.init_states={self.init_states}: no such robomimic file")
         self.features, self.features_map = env_features(self.task)
 
     @property
@@ -77,6 +82,8 @@ class RobosuiteEnvConfig(EnvConfig):
             "render_skybox": self.render_skybox,
             "render_antialiasing": self.render_antialiasing,
             "hard_reset": self.hard_reset,
+            "init_states": self.init_states,
+            "init_states_filter": self.init_states_filter,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:

@@ -97,6 +97,20 @@ def _unstable_warning_count(sim) -> int:
     return sum(int(sim.data.warning[int(getattr(mujoco.mjtWarning, name))].number) for name in _UNSTABLE_WARNINGS)
 
 
+def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[tuple[np.ndarray, str]]:
+    """(first state, model XML) of every demo of a robomimic file of ``task`` (in its demo order), read once."""
+    from conversion.robomimic_reader import RobomimicFile
+
+    with RobomimicFile(path) as source:
+        if source.spec.task != task:
+            raise ValueError(f"{path} holds {source.spec.task} demos: it cannot start {task} episodes")
+        names = source.demo_names(filter_key)
+        if not names:
+            raise ValueError(f"{path}: no demos to start episodes from (filter {filter_key!r})")
+        demos = [source.read_demo(name) for name in names]
+    return [(demo.states[0], demo.model_file) for demo in demos]
+
+
 class RobosuiteGraphEnv(gym.Env):
     """One robosuite task (JOINT_VELOCITY control, CONTROL_FREQ Hz) as a gymnasium env with graph observations.
 
@@ -113,6 +127,9 @@ class RobosuiteGraphEnv(gym.Env):
         render_reflection, render_skybox, render_antialiasing: MuJoCo render options (off: faster on a CPU).
         hard_reset: reload the model on every reset (~0.3 s; re-samples object sizes) instead of robosuite's
             soft reset (a few ms; re-samples object placements and robot init noise only).
+        init_states: a robomimic hdf5 file: ``reset(seed=s)`` starts from demo number ``s mod n`` of the file
+            (its ``model_file`` and first state, in the file's demo order), as robomimic evaluates from dataset
+            states; ``init_states_filter`` restricts the demos to a mask (e.g. "valid").
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_FREQ}
@@ -129,6 +146,8 @@ class RobosuiteGraphEnv(gym.Env):
         render_skybox: bool = False,
         render_antialiasing: bool = False,
         hard_reset: bool = False,
+        init_states: str | None = None,
+        init_states_filter: str | None = None,
     ):
         super().__init__()
         if render_mode not in (None, "rgb_array"):
@@ -142,6 +161,9 @@ class RobosuiteGraphEnv(gym.Env):
         self.render_mode = render_mode
         self.camera_name = camera_name
         self.hard_reset = hard_reset
+        self._initial_states = None
+        if init_states is not None:
+            self._initial_states = _read_initial_states(init_states, init_states_filter, task)
         self._renderer = CameraRenderer(
             visualization_width, visualization_height, render_reflection, render_skybox, render_antialiasing
         )
@@ -202,6 +224,10 @@ class RobosuiteGraphEnv(gym.Env):
         generator for the reset and restored afterwards, so episodes do not depend on what else uses it.
         """
         super().reset(seed=seed)
+        if self._initial_states is not None:
+            index = seed if seed is not None else int(self.np_random.integers(2**31))
+            state, model_xml = self._initial_states[index % len(self._initial_states)]
+            return self.reset_to_state(state, model_xml=model_xml)
         episode_seed = int(self.np_random.integers(2**32))
         env = self.robosuite_env
         with _global_numpy_seed(episode_seed):
