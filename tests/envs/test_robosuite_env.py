@@ -100,6 +100,40 @@ def test_observation_equals_converter_output(env, dataset, episodes, lift_demo_f
                     torch.testing.assert_close(policy_obs[column][0], expected[column], rtol=0, atol=1e-6, msg=column)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["NutAssemblySquare", "TwoArmTransport"])
+def test_observation_equals_converter_output_on_other_tasks(task, tmp_path):
+    """As above for the other tasks, on every 5th frame of one converted demo: Square's nut and peg nodes,
+    Transport's two arms, its lid_handle geom node and the converter's sim reuse across the demo."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.envs.utils import preprocess_observation
+
+    from conversion.convert import convert_robomimic_file
+    from conversion.generate_demos import generate_demos
+
+    demo_file = tmp_path / f"{task}.hdf5"
+    generate_demos(task, 1, demo_file, seed=0, progress=False)
+    report = convert_robomimic_file(demo_file, tmp_path / "dataset", repo_id=f"local/{task.lower()}", progress=False)
+    dataset = LeRobotDataset(report.repo_id, root=report.output)
+    spec = get_task_spec(task)
+    columns = [k for k in dataset_features(spec) if k != ACTION]
+    env = RobosuiteGraphEnv(task, render_mode=None)
+    try:
+        with RobomimicFile(demo_file) as source:
+            demo = source.read_demo(source.demo_names()[0])
+        assert len(dataset) == demo.num_frames
+        env.reset_to_state(demo.states[0], model_xml=demo.model_file)
+        for t in range(0, demo.num_frames, 5):
+            obs, _ = env.reset_to_state(demo.states[t])
+            policy_obs = preprocess_observation(_batched(obs))
+            expected = dataset[t]
+            assert sorted(policy_obs) == sorted(columns)
+            for column in columns:
+                torch.testing.assert_close(policy_obs[column][0], expected[column], rtol=0, atol=1e-6, msg=column)
+    finally:
+        env.close()
+
+
 def test_observation_space_contains_observations(env):
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
