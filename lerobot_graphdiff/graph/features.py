@@ -69,3 +69,22 @@ def read_topology(root: Path) -> dict:
             f"{path} not found: this dataset was not written by graphdiff-convert, so it has no graph topology"
         )
     return json.loads(path.read_text())
+
+
+PAD_NODE_PREFIX = "pad"
+
+
+def pad_topology(topology: dict, num_nodes: int) -> dict:
+    """``topology`` (a :meth:`TaskGraphSpec.to_dict`) with padding nodes appended up to ``num_nodes``: no edges,
+    no action entry, and ``node_mask`` False, so that graph policies leave them out of every message and pooling.
+    Node features and positions of a padded graph are zero on those nodes."""
+    present = len(topology["node_names"])
+    if num_nodes < present:
+        raise ValueError(f"cannot pad a {present}-node graph to {num_nodes} nodes")
+    extra = num_nodes - present
+    padded = dict(topology)
+    padded["node_names"] = [*topology["node_names"], *(f"{PAD_NODE_PREFIX}{k}" for k in range(extra))]
+    padded["node_types"] = [*topology.get("node_types", [0] * present), *([-1] * extra)]
+    padded["action_index"] = [*topology["action_index"], *([-1] * extra)]
+    padded["node_mask"] = [*topology.get("node_mask", [True] * present), *([False] * extra)]
+    return padded

@@ -20,6 +20,7 @@ from lerobot_graphdiff.training.optim import FusedAdamWConfig
 NOISE_SCHEDULERS = ("DDPM", "DDIM")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 PREDICTION_TYPES = ("epsilon", "sample")
+GRAPH_INPUTS = (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)
 TOPOLOGY_KEYS = ("node_names", "edge_index", "edge_types", "edge_type_names", "action_index")
 
 
@@ -62,12 +63,9 @@ class GraphPolicyConfig(PreTrainedConfig):
     horizon: int = 16
     n_action_steps: int = 8
 
+    # The node features are STATE features; node positions are scaled geometrically by the preprocessor instead.
     normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            "STATE": NormalizationMode.MIN_MAX,
-            "ENV": NormalizationMode.MIN_MAX,
-            "ACTION": NormalizationMode.MIN_MAX,
-        }
+        default_factory=lambda: {"STATE": NormalizationMode.MIN_MAX, "ACTION": NormalizationMode.MIN_MAX}
     )
     # Frames at each episode's end that training never samples; None: derived as LeRobot's diffusion does,
     # horizon - n_action_steps - n_obs_steps + 1 (at least 0). The loss masks padded steps, so a window that
@@ -94,8 +92,9 @@ class GraphPolicyConfig(PreTrainedConfig):
     num_train_timesteps: int = 100
     num_inference_steps: int | None = None
     beta_schedule: str = "squaredcos_cap_v2"
-    beta_start: float = 0.0001
-    beta_end: float = 0.02
+    # Used by the linear schedules only (None: diffusers' 0.0001 / 0.02); the cosine schedule has no such ends.
+    beta_start: float | None = None
+    beta_end: float | None = None
     prediction_type: str = "epsilon"
     clip_sample: bool = True
     clip_sample_range: float = 1.0
@@ -145,6 +144,13 @@ class GraphPolicyConfig(PreTrainedConfig):
             raise ValueError(f"drop_n_last_frames must be >= 0 (or None to derive it), got {self.drop_n_last_frames}")
         self._check_choice("noise_scheduler_type", NOISE_SCHEDULERS)
         self._check_choice("beta_schedule", BETA_SCHEDULES)
+        if self.beta_schedule == "squaredcos_cap_v2":
+            given = [name for name in ("beta_start", "beta_end") if getattr(self, name) is not None]
+            if given:
+                raise ValueError(
+                    f"{', '.join(given)} has no effect under beta_schedule='squaredcos_cap_v2' (the cosine schedule "
+                    "is fixed by num_train_timesteps): drop it, or choose a 'linear' / 'scaled_linear' schedule"
+                )
         self._check_choice("prediction_type", PREDICTION_TYPES)
         if self.num_inference_steps is not None and not 1 <= self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError(
@@ -191,6 +197,15 @@ class GraphPolicyConfig(PreTrainedConfig):
             raise ValueError("graph_topology: action_index must have one entry per node")
         if max(self.graph_topology["action_index"]) < 0:
             raise ValueError("graph_topology: no node carries an action (action_index all -1)")
+        node_mask = self.graph_topology.get("node_mask")
+        if node_mask is not None:
+            if len(node_mask) != num_nodes:
+                raise ValueError("graph_topology: node_mask must have one entry per node")
+            padding = {n for n, present in enumerate(node_mask) if not present}
+            if any(self.graph_topology["action_index"][n] >= 0 for n in padding) or any(
+                n in padding for edge in zip(*self.graph_topology["edge_index"]) for n in edge
+            ):
+                raise ValueError("graph_topology: a padding node (node_mask False) may carry no action and no edge")
 
     @property
     def num_nodes(self) -> int:
@@ -213,14 +228,17 @@ class GraphPolicyConfig(PreTrainedConfig):
         return MessageGeometry(self.distance_rbf, self.rbf_max_distance, self.edge_directions, self.direction_scales)
 
     def validate_features(self) -> None:
-        """Check the dataset features against the graph (called once the topology is known)."""
+        """Check the dataset features against the graph (called once the topology is known), and keep only the
+        inputs the policy reads (the graph columns): a converted dataset's ``observation.state`` and
+        ``observation.environment_state`` are not inputs of a graph policy, nor of its processors."""
         policy = type(self).__name__.removesuffix("Config")
-        for key in (OBS_NODE_FEATURES, OBS_NODE_POSITIONS):
+        for key in GRAPH_INPUTS:
             if key not in self.input_features:
                 raise ValueError(
                     f"{policy} needs the input feature {key!r} (got {sorted(self.input_features)}): "
                     "train on a dataset converted by graphdiff-convert"
                 )
+        self.input_features = {key: self.input_features[key] for key in GRAPH_INPUTS}
         if self.action_feature is None or ACTION not in self.output_features:
             raise ValueError(f"{policy} needs the output feature {ACTION!r}, got {sorted(self.output_features)}")
         if self.graph_topology is None:

@@ -19,7 +19,8 @@ class GraphTopology(nn.Module):
     Buffers: ``edge_index`` (2, E), ``edge_type`` (E,), ``node_ids`` (N,), ``action_index`` (N,) (the action entry
     of each node, 0 for objects), ``action_node_mask`` (N,) bool, ``node_to_action`` (N, A) averaging matrix and
     ``node_weight`` (N,): 1 / (number of nodes carrying the node's entry), 0 for objects, so that a loss
-    weighted by it counts every action entry once.
+    weighted by it counts every action entry once. A padded topology (``node_mask``, see
+    :func:`~lerobot_graphdiff.graph.features.pad_topology`) gives a graph whose padding nodes are masked out.
     """
 
     def __init__(self, config: GraphPolicyConfig):
@@ -39,13 +40,17 @@ class GraphTopology(nn.Module):
         carriers_per_entry = one_hot.sum(0).clamp(min=1.0)
         self.register_buffer("node_to_action", one_hot / carriers_per_entry, persistent=False)
         self.register_buffer("node_weight", (one_hot / carriers_per_entry).sum(1), persistent=False)
+        node_mask = torch.as_tensor(topology.get("node_mask", [True] * len(action_index)), dtype=torch.bool)
+        self.padded = not bool(node_mask.all())
+        self.register_buffer("node_mask", node_mask, persistent=False)
 
     @property
     def num_nodes(self) -> int:
         return len(self.node_ids)
 
     def graph(self) -> GraphStructure:
-        return GraphStructure(self.edge_index, self.num_nodes)
+        """The graph every sample of a batch shares (padding nodes masked)."""
+        return GraphStructure(self.edge_index, self.num_nodes, self.node_mask.unsqueeze(0) if self.padded else None)
 
     def actions_to_nodes(self, actions: Tensor) -> Tensor:
         """(B, H, A) flat actions -> (B, N, H) per-node trajectories (zero on object nodes)."""
@@ -99,10 +104,10 @@ class ObservationEncoder(nn.Module):
 def make_noise_scheduler(config: GraphPolicyConfig) -> DDPMScheduler | DDIMScheduler:
     """The diffusers scheduler named by ``config.noise_scheduler_type`` with the config's schedule."""
     cls = DDPMScheduler if config.noise_scheduler_type == "DDPM" else DDIMScheduler
+    ends = {k: getattr(config, k) for k in ("beta_start", "beta_end") if getattr(config, k) is not None}
     return cls(
         num_train_timesteps=config.num_train_timesteps,
-        beta_start=config.beta_start,
-        beta_end=config.beta_end,
+        **ends,
         beta_schedule=config.beta_schedule,
         clip_sample=config.clip_sample,
         clip_sample_range=config.clip_sample_range,

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from lerobot.datasets import LeRobotDataset
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.sampler import EpisodeAwareSampler
 
+from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_NODE_FEATURES, OBS_NODE_POSITIONS, OBS_STATE
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
+from lerobot_graphdiff.policies.graph_model import make_noise_scheduler
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 
 
@@ -48,3 +52,28 @@ def test_with_15_executed_actions_every_window_that_teaches_an_executed_action_i
         assert (index in sampled) == bool((~executed_pad).any()), index
     last_frames = [int(i) - 1 for i in meta.episodes["dataset_to_index"]]
     assert set(last_frames) <= sampled
+
+
+@pytest.mark.parametrize("config_class", [GraphDDPMConfig, ARGGConfig])
+def test_beta_ends_only_where_the_schedule_uses_them(config_class):
+    with pytest.raises(ValueError, match="beta_start has no effect"):
+        config_class(beta_start=0.001)
+    config = config_class(beta_schedule="linear", beta_start=0.001, beta_end=0.05, num_train_timesteps=10)
+    betas = make_noise_scheduler(config).betas
+    assert betas[0].item() == pytest.approx(0.001) and betas[-1].item() == pytest.approx(0.05)
+    assert make_noise_scheduler(config_class(beta_schedule="linear")).betas[0].item() == pytest.approx(1e-4)
+
+
+@pytest.mark.parametrize("config_class", [GraphDDPMConfig, ARGGConfig])
+def test_only_the_graph_columns_are_inputs(config_class, lift_random_dataset, build_policy, tmp_path):
+    """The converted dataset's observation.state / environment_state are no inputs (nor normalised) of a graph
+    policy, and no normalisation entry names a feature type the policy does not have."""
+    config = config_class(hidden_dim=16, encoder_layers=1, device="cpu", push_to_hub=False)
+    policy, _, _ = build_policy(config, lift_random_dataset)
+    assert OBS_STATE in lift_random_dataset.meta.features and OBS_ENV_STATE in lift_random_dataset.meta.features
+    assert list(policy.config.input_features) == [OBS_NODE_FEATURES, OBS_NODE_POSITIONS]
+    used_types = {f.type.value for f in (*policy.config.input_features.values(), *policy.config.output_features.values())}
+    assert set(policy.config.normalization_mapping) == used_types
+    policy.save_pretrained(tmp_path)
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert sorted(saved["input_features"]) == sorted([OBS_NODE_FEATURES, OBS_NODE_POSITIONS])

@@ -199,7 +199,7 @@ class ARGGNetwork(nn.Module):
         )  # (B * S, N, width)
         query_nodes = self.order[steps].repeat(b)  # (B * S,)
         query_embedding = embeddings[torch.arange(graphs, device=values.device), query_nodes]
-        readout = torch.cat([query_embedding, masked_mean_pool(embeddings)], dim=-1)
+        readout = torch.cat([query_embedding, masked_mean_pool(embeddings, graph.node_mask)], dim=-1)
         return readout.view(b, s, -1)
 
 
