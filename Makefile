@@ -19,8 +19,9 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
+# ARGG: the recipe that solves Lift within 30 minutes on 2 cores (GraphDDPM: graphdiff-main --policy graphddpm, ~43 min)
 main: setup
-	$(VENV)/bin/graphdiff-main --output-dir outputs/main
+	$(VENV)/bin/graphdiff-main --policy argg --output-dir outputs/main
 
 quick: setup
 	$(VENV)/bin/graphdiff-main --output-dir outputs/quick --quick

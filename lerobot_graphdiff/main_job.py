@@ -1,8 +1,9 @@
 """``graphdiff-main``: the whole pipeline in one command, from nothing to a measured success rate.
 
 scripted demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``graphdiff-train`` (LeRobot's train loop
-with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite``, then a summary: success rate,
-episodes that ended with an unstable simulation, inference latency per action chunk, where the dataset,
+with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite`` twice, with the object sizes
+re-sampled every episode as in the demos (the headline) and with the env's one fixed model, then a summary: success
+rates, episodes that ended with an unstable simulation, inference latency per action chunk, where the dataset,
 checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test suite runs); its
 success rate means nothing.
 
@@ -311,6 +312,11 @@ def train_policy(
     return train_dir / "checkpoints" / "last" / "pretrained_model"
 
 
+# The object distributions the job evaluates on, headline first: "randomised" re-samples the object sizes at every
+# reset (--env.hard_reset=true), as the demos were recorded; "fixed" keeps the env's one model (MODEL_SEED).
+EVAL_DISTRIBUTIONS = (("randomised", ("--env.hard_reset=true",)), ("fixed", ()))
+
+
 def evaluate_policy(
     checkpoint: Path,
     task: str,
@@ -321,6 +327,7 @@ def evaluate_policy(
     batch_size: int,
     seed: int,
     episode_length: int | None = None,
+    env_args: Sequence[str] = (),
 ) -> dict:
     """``lerobot-eval`` of ``checkpoint`` in the robosuite env with :data:`EVAL_SAMPLER`; returns
     ``eval_info.json``'s ``overall`` entry (``pc_success``, ``eval_s``, ...) plus ``unstable_episodes``, the
@@ -346,6 +353,7 @@ def evaluate_policy(
     ]
     if episode_length:
         cmd.append(f"--env.episode_length={episode_length}")
+    cmd.extend(env_args)
     run_stage(cmd, log)
     overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
     return {**overall, "unstable_episodes": count_unstable_episodes(log.read_text())}
@@ -452,18 +460,22 @@ def main(argv: list[str] | None = None) -> int:
         policy_args=[f"--config_path={config}", *size.policy_overrides],
     )
 
-    print(f"[4/4] evaluating {episodes} episodes in simulation (log: {out / 'logs' / 'eval.log'})", flush=True)
-    eval_dir = fresh_stage_dir(out, out / "eval")
-    info = evaluate_policy(
-        checkpoint,
-        args.task,
-        eval_dir,
-        out / "logs" / "eval.log",
-        episodes=episodes,
-        batch_size=size.eval_batch_size,
-        seed=args.seed,
-        episode_length=size.episode_length,
-    )
+    results = {}
+    for name, env_args in EVAL_DISTRIBUTIONS:
+        log = out / "logs" / f"eval_{name}.log"
+        print(f"[4/4] evaluating {episodes} episodes, {name} objects (log: {log})", flush=True)
+        eval_dir = fresh_stage_dir(out, out / "eval" / name)
+        results[name] = evaluate_policy(
+            checkpoint,
+            args.task,
+            eval_dir,
+            log,
+            episodes=episodes,
+            batch_size=size.eval_batch_size,
+            seed=args.seed,
+            episode_length=size.episode_length,
+            env_args=env_args,
+        )
     latency = chunk_latency_ms(checkpoint)
 
     print("\n== graphdiff-main summary ==")
@@ -475,14 +487,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"dataset              {data.dataset_root}")
     print(f"checkpoint           {checkpoint}")
-    print(f"success rate         {info['pc_success']:.1f} % over {episodes} episodes (seed {args.seed})")
+    for name, info in results.items():
+        print(f"success rate         {info['pc_success']:.1f} % over {episodes} episodes, {name} objects (seed {args.seed})")
     print(
-        f"unstable simulations {info['unstable_episodes']} of {episodes} episodes ended with an unstable simulation "
-        "(counted as failures)"
+        "unstable simulations "
+        + ", ".join(f"{info['unstable_episodes']} of {episodes} ({name})" for name, info in results.items())
+        + " episodes ended with an unstable simulation (counted as failures)"
     )
     print(f"inference latency    {latency:.1f} ms per action chunk (CPU, DDIM-10)")
-    print(f"eval time            {info['eval_s']:.0f} s ({60 * episodes / max(info['eval_s'], 1e-9):.1f} episodes/min)")
-    print(f"videos               {eval_dir / 'videos'}")
+    eval_s = sum(info["eval_s"] for info in results.values())
+    print(f"eval time            {eval_s:.0f} s ({60 * episodes * len(results) / max(eval_s, 1e-9):.1f} episodes/min)")
+    print(f"videos               {out / 'eval'}/<objects>/videos")
     print(f"logs                 {out / 'logs'} (each starts with the exact command)")
     print(f"total                {(time.perf_counter() - start) / 60:.1f} min")
     return 0

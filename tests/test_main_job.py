@@ -240,17 +240,20 @@ def test_quick_main_job_prints_a_measured_success_rate(tmp_path, policy):
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = proc.stdout.split("== graphdiff-main summary ==")[-1]
-    rate = re.search(r"success rate\s+([\d.]+) % over 2 episodes", summary)
-    assert rate and 0.0 <= float(rate.group(1)) <= 100.0
-    assert re.search(r"unstable simulations\s+[0-2] of 2 episodes ended with an unstable simulation", summary)
+    for objects in ("randomised", "fixed"):
+        rate = re.search(rf"success rate\s+([\d.]+) % over 2 episodes, {objects} objects", summary)
+        assert rate and 0.0 <= float(rate.group(1)) <= 100.0
+        assert re.search(rf"[0-2] of 2 \({objects}\)", summary)
+        assert (out / "eval" / objects / "eval_info.json").is_file()
+        assert list((out / "eval" / objects / "videos").rglob("*.mp4"))
+    assert "--env.hard_reset=true" in (out / "logs" / "eval_randomised.log").read_text().splitlines()[0]
+    assert "hard_reset" not in (out / "logs" / "eval_fixed.log").read_text().splitlines()[0]
     assert re.search(r"inference latency\s+[\d.]+ ms per action chunk", summary)
-    assert (out / "eval" / "eval_info.json").is_file()
-    assert list((out / "eval" / "videos").rglob("*.mp4"))
     checkpoint = out / "train" / "checkpoints" / "last" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file()
     assert json.loads((checkpoint / "config.json").read_text())["type"] == policy
     # The console names stages and logs, not commands; the logs start with the exact commands.
     assert "$ " not in proc.stdout and "--dataset.episodes" not in proc.stdout
-    for name, program in (("train.log", "graphdiff-train"), ("eval.log", "lerobot-eval")):
+    for name, program in (("train.log", "graphdiff-train"), ("eval_randomised.log", "lerobot-eval")):
         command = (out / "logs" / name).read_text().splitlines()[0]
         assert command.startswith("$ ") and Path(shlex.split(command[2:])[0]).name == program

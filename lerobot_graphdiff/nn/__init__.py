@@ -4,7 +4,7 @@ Every module works on batched dense node tensors ``(B, N, ·)`` over one fixed t
 (``edge_index`` (2, E), ``edge_type`` (E,)); see :class:`GraphStructure`.
 """
 
-from lerobot_graphdiff.nn.egnn import EGCL, GlobalContext, MessageGeometry, egcl_stack, gaussian_rbf
+from lerobot_graphdiff.nn.egnn import EGCL, GlobalContext, MessageGeometry, egcl_stack
 from lerobot_graphdiff.nn.embeddings import DiffusionStepEncoder, sinusoidal_embedding
 from lerobot_graphdiff.nn.encoder import GraphEncoder, GraphEncoding
 from lerobot_graphdiff.nn.film import FiLM, FiLMGenerator, apply_film
@@ -22,7 +22,6 @@ __all__ = [
     "MessageGeometry",
     "apply_film",
     "egcl_stack",
-    "gaussian_rbf",
     "masked_mean_pool",
     "sinusoidal_embedding",
 ]

@@ -16,70 +16,38 @@ from torch import Tensor, nn
 from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
 
 
-def gaussian_rbf(distance: Tensor, num_basis: int, max_distance: float) -> Tensor:
-    """(..., C) distances -> (..., C * num_basis) Gaussian radial basis values, centres evenly on [0, max_distance]
-    and width = their spacing (SchNet's expansion)."""
-    centres = torch.linspace(0.0, max_distance, num_basis, device=distance.device, dtype=distance.dtype)
-    width = max_distance / max(num_basis - 1, 1)
-    rbf = torch.exp(-(((distance.unsqueeze(-1) - centres) / width) ** 2))
-    return rbf.flatten(-2)
-
-
 @dataclass(frozen=True)
 class MessageGeometry:
-    """What an :class:`EGCL`'s messages see of the geometry besides the squared distances (validated here once).
+    """What an :class:`EGCL`'s messages see of the geometry besides the squared distances.
 
-    distance_rbf: Gaussian radial-basis functions per distance (0: none); rbf_max_distance: the last centre.
-    edge_directions: the relative vectors x_i - x_j themselves. direction_scales: tanh(s * (x_i - x_j)) copies,
-    one per scale (needs ``edge_directions``). See :class:`EGCL` for why each exists.
+    edge_directions: the relative vectors x_i - x_j themselves (see :class:`EGCL` for why).
     """
 
-    distance_rbf: int = 0
-    rbf_max_distance: float = 3.0
     edge_directions: bool = True
-    direction_scales: tuple[float, ...] = ()
 
-    def __post_init__(self):
-        object.__setattr__(self, "direction_scales", tuple(float(scale) for scale in self.direction_scales))
-        if self.distance_rbf < 0 or self.rbf_max_distance <= 0:
-            raise ValueError(
-                f"distance_rbf must be >= 0 and rbf_max_distance > 0, got {self.distance_rbf} and "
-                f"{self.rbf_max_distance}"
-            )
-        if self.direction_scales and not self.edge_directions:
-            raise ValueError(f"direction_scales={self.direction_scales} needs edge_directions=True")
-        if any(scale <= 0 for scale in self.direction_scales):
-            raise ValueError(f"direction_scales must be positive, got {self.direction_scales}")
+
+DEFAULT_GEOMETRY = MessageGeometry()
 
 
 class EGCL(nn.Module):
     """One E(n)-equivariant graph convolution layer.
 
     For a message j -> i with edge attribute a_ij:
-        m_ij = phi_e(h_i, h_j, ||x_i - x_j||^2 and RBF(||x_i - x_j||) (per channel), a_ij)
+        m_ij = phi_e(h_i, h_j, ||x_i - x_j||^2 (per channel), x_i - x_j (with edge_directions), a_ij)
         h_i  <- h_i + phi_h(h_i, mean_j m_ij)                                   (residual)
         x_i  <- x_i + mean_j (x_i - x_j) / (||x_i - x_j|| + 1) * phi_x(m_ij)    (if ``update_coords``)
 
     ``phi_x`` ends in a bias-free linear layer initialised with gain 0.001 (as in the reference EGNN), and the
     relative vectors are divided by (distance + 1), so coinciding nodes give finite values and gradients.
 
-    ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``distance_rbf`` > 0 adds a
-    Gaussian radial-basis expansion of each distance (``rbf_max_distance`` in coordinate units) to the squared
-    distance the reference EGNN uses: a few centimetres of difference in a 0.1-1 m distance is a tiny change of
-    one input, which the message MLP learns to resolve far more slowly than a shift across basis functions
-    (measured: a Lift policy with squared distances only did not react to the cube's position).
-
-    ``edge_directions`` adds the relative vectors x_i - x_j themselves (in the coordinates' frame) to the message
+    ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``edge_directions`` adds the relative vectors x_i - x_j themselves (in the coordinates' frame) to the message
     inputs. The coordinate update stays E(n)-equivariant, but the messages, hence h, are then invariant to
     translations only, not to rotations and reflections. Distances alone cannot tell mirror images apart: a
     robot arm in its (nearly planar) home pose has the same distances to a cube 4 cm to its left as to one
     4 cm to its right, so a distance-only Lift policy did not react to the cube's side at all (measured).
     Gravity and the robot base fix a frame in every task, so direction-aware messages lose no real symmetry.
-
-    ``direction_scales`` (with ``edge_directions``) adds tanh(s * (x_i - x_j)) for every scale s: bounded copies of
-    the relative vector that are steep within ~1/s of zero. A grasp needs centimetre precision, i.e. changes of
-    ~0.02 position units, which a linear layer fed the raw vector only resolves with large weights. Off by default:
-    on Lift (scales 10 and 40, 4000 steps) it measured no gain in success (40 % vs 35-40 %).
+    (Radial-basis expansions of the distances and tanh-scaled direction copies were measured and dropped: no
+    gain on Lift, docs/results.md.)
     """
 
     def __init__(
@@ -89,26 +57,20 @@ class EGCL(nn.Module):
         num_coord_channels: int = 1,
         update_coords: bool = False,
         eps: float = 1e-8,
-        geometry: MessageGeometry = MessageGeometry(),
+        geometry: MessageGeometry = DEFAULT_GEOMETRY,
     ):
         super().__init__()
-        self.register_buffer(
-            "direction_scales", torch.tensor([1.0, *geometry.direction_scales]).view(-1, 1, 1), persistent=False
-        )
         self.num_coord_channels = num_coord_channels
         self.update_coords = update_coords
         self.eps = eps
-        self.distance_rbf = geometry.distance_rbf
-        self.rbf_max_distance = geometry.rbf_max_distance
         # The first message layer acts on [h_i, h_j, d_ij^2, a_ij]; it is split so that the node terms are
         # computed once per node instead of once per edge (same function, fewer multiplications).
         self.message_target = nn.Linear(hidden_dim, hidden_dim)
         self.message_source = nn.Linear(hidden_dim, hidden_dim, bias=False)
-        self.message_distance = nn.Linear(num_coord_channels * (1 + geometry.distance_rbf), hidden_dim, bias=False)
+        self.message_distance = nn.Linear(num_coord_channels, hidden_dim, bias=False)
         self.message_edge = nn.Linear(edge_attr_dim, hidden_dim, bias=False)
-        direction_dim = 3 * num_coord_channels * (1 + len(geometry.direction_scales))
         self.message_direction = (
-            nn.Linear(direction_dim, hidden_dim, bias=False) if geometry.edge_directions else None
+            nn.Linear(3 * num_coord_channels, hidden_dim, bias=False) if geometry.edge_directions else None
         )
         self.message_mlp = nn.Sequential(nn.SiLU(), nn.Linear(hidden_dim, hidden_dim), nn.SiLU())
         self.node_mlp = nn.Sequential(
@@ -130,36 +92,23 @@ class EGCL(nn.Module):
             )
         relative = graph.relative(x)  # (B, E, C, 3): x_i - x_j
         squared_distance = relative.pow(2).sum(-1)  # (B, E, C)
-        # Only the RBF and the coordinate update need the distance itself (the denoiser's layers use neither).
-        distance = torch.sqrt(squared_distance + self.eps) if self.distance_rbf or self.update_coords else None
-        geometry = squared_distance
-        if self.distance_rbf:
-            rbf = gaussian_rbf(distance, self.distance_rbf, self.rbf_max_distance)
-            geometry = torch.cat([squared_distance, rbf], dim=-1)
         pre = (
             graph.at_targets(self.message_target(h))
             + graph.at_sources(self.message_source(h))
-            + self.message_distance(geometry)
+            + self.message_distance(squared_distance)
             + self.message_edge(edge_attr)
         )
         if self.message_direction is not None:
-            pre = pre + self.message_direction(self._direction_features(relative))
+            pre = pre + self.message_direction(relative.flatten(-2))
         messages = self.message_mlp(pre)  # (B, E, D)
         aggregated = graph.aggregate(messages)
         h = graph.mask_nodes(h + self.node_mlp(torch.cat([h, aggregated], dim=-1)))
         if self.update_coords:
+            distance = torch.sqrt(squared_distance + self.eps)
             direction = relative / (distance + 1.0).unsqueeze(-1)
             shift = direction * self.coord_mlp(messages).unsqueeze(-1)  # (B, E, C, 3)
             x = x + graph.mask_nodes(graph.aggregate(shift))
         return h, x
-
-    def _direction_features(self, relative: Tensor) -> Tensor:
-        """(B, E, C, 3) relative vectors -> (B, E, S * C * 3): the vector and its tanh(s * vector) copies."""
-        if len(self.direction_scales) == 1:  # no scales: the raw vector only (the default, on every layer's path)
-            return relative.flatten(-2)
-        scaled = relative.unsqueeze(-3) * self.direction_scales  # (B, E, S, C, 3); scale 1 first
-        features = torch.cat([scaled[..., :1, :, :], torch.tanh(scaled[..., 1:, :, :])], dim=-3)
-        return features.flatten(-3)
 
 
 def egcl_stack(
@@ -168,7 +117,7 @@ def egcl_stack(
     edge_attr_dim: int,
     num_coord_channels: int,
     update_coords: bool,
-    geometry: MessageGeometry = MessageGeometry(),
+    geometry: MessageGeometry = DEFAULT_GEOMETRY,
 ) -> nn.ModuleList:
     """``num_layers`` identically configured :class:`EGCL` rounds."""
     return nn.ModuleList(

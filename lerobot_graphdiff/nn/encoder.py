@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from lerobot_graphdiff.nn.egnn import MessageGeometry, egcl_stack
+from lerobot_graphdiff.nn.egnn import DEFAULT_GEOMETRY, MessageGeometry, egcl_stack
 from lerobot_graphdiff.nn.graph import GraphStructure, masked_mean_pool
 
 
@@ -46,7 +46,7 @@ class GraphEncoder(nn.Module):
         edge_dim: int,
         num_coord_channels: int = 1,
         update_coords: bool = True,
-        geometry: MessageGeometry = MessageGeometry(),
+        geometry: MessageGeometry = DEFAULT_GEOMETRY,
     ):
         super().__init__()
         self.hidden_dim = hidden_dim

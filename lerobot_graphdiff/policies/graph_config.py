@@ -45,8 +45,8 @@ class GraphPolicyConfig(PreTrainedConfig):
         node_id_embed_dim, max_node_ids: node-id embedding size and table size.
         edge_type_embed_dim: edge-type embedding size.
         encoder_update_coords: whether the encoder's EGCL rounds update the node coordinates.
-        distance_rbf, rbf_max_distance, edge_directions, direction_scales: what the EGCL messages see
-            (:class:`~lerobot_graphdiff.nn.MessageGeometry`; the defaults there equal these).
+        edge_directions: the EGCL messages also see the relative vectors, not only the distances
+            (:class:`~lerobot_graphdiff.nn.MessageGeometry`).
         standardized_positions: the encoder's node inputs also get each node's position standardised by that node's
             own dataset mean and std (per axis, after the base-relative isotropic scaling; made by the preprocessor).
             The EGNN coordinates keep the geometry; these inputs make a few centimetres of cube displacement a
@@ -81,10 +81,7 @@ class GraphPolicyConfig(PreTrainedConfig):
     max_node_ids: int = 30
     edge_type_embed_dim: int = 16
     encoder_update_coords: bool = True
-    distance_rbf: int = 0
-    rbf_max_distance: float = 3.0
     edge_directions: bool = True
-    direction_scales: tuple[float, ...] = ()
     standardized_positions: bool = False
 
     # Denoising schedule (diffusers).
@@ -126,11 +123,6 @@ class GraphPolicyConfig(PreTrainedConfig):
             "edge_type_embed_dim",
             "num_train_timesteps",
         )
-        self.direction_scales = tuple(float(scale) for scale in self.direction_scales)
-        try:
-            self.message_geometry()
-        except ValueError as err:
-            raise ValueError(f"{type(self).__name__}: {err}") from None
         if self.encoder_layers < 0:
             raise ValueError(f"{type(self).__name__}.encoder_layers must be >= 0, got {self.encoder_layers}")
         if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
@@ -224,8 +216,8 @@ class GraphPolicyConfig(PreTrainedConfig):
         return DiffuserSchedulerConfig(name=self.scheduler_name, num_warmup_steps=self.scheduler_warmup_steps)
 
     def message_geometry(self) -> MessageGeometry:
-        """What the EGCL messages see (validated by :class:`MessageGeometry`)."""
-        return MessageGeometry(self.distance_rbf, self.rbf_max_distance, self.edge_directions, self.direction_scales)
+        """What the EGCL messages see."""
+        return MessageGeometry(self.edge_directions)
 
     def validate_features(self) -> None:
         """Check the dataset features against the graph (called once the topology is known), and keep only the

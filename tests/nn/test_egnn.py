@@ -26,7 +26,7 @@ def _inputs(task: str, batch: int = 3, channels: int = 2, dim: int = 32, seed: i
     h = torch.randn(batch, spec.num_nodes, dim, generator=g, dtype=torch.float64)
     x = torch.randn(batch, spec.num_nodes, channels, 3, generator=g, dtype=torch.float64)
     edge_attr = torch.randn(graph.edge_index.shape[1], 8, generator=g, dtype=torch.float64)
-    geometry = MessageGeometry(distance_rbf=8, edge_directions=False)  # distances only: the E(3)-invariant messages
+    geometry = MessageGeometry(edge_directions=False)  # distances only: the E(3)-invariant messages
     layer = EGCL(dim, 8, num_coord_channels=channels, update_coords=True, geometry=geometry).double()
     # The gain-0.001 init makes coordinate updates tiny; scale them up so the test can see a wrong transform.
     with torch.no_grad():
@@ -99,19 +99,6 @@ def test_messages_flow_in_both_edge_directions():
         assert (h_out[:, 3] - h_ref[:, 3]).abs().max() > 1e-6
 
 
-def test_gaussian_rbf_peaks_at_its_centres():
-    from lerobot_graphdiff.nn.egnn import gaussian_rbf
-
-    d = torch.tensor([[0.0, 1.5], [3.0, 0.75]])  # (2, C=2)
-    rbf = gaussian_rbf(d, num_basis=5, max_distance=3.0).view(2, 2, 5)  # centres 0, .75, 1.5, 2.25, 3
-    assert rbf.shape == (2, 2, 5)
-    assert rbf.argmax(-1).tolist() == [[0, 2], [4, 1]]
-    assert torch.allclose(rbf.max(-1).values, torch.ones(2, 2))
-    # a 4 cm shift of a 0.5 m distance (positions scaled by ~0.47 m) moves the basis values by a visible amount
-    near, far = gaussian_rbf(torch.tensor([0.5 / 0.47, 0.54 / 0.47]), 16, 3.0).view(2, 16)
-    assert (near - far).abs().max() > 0.2
-
-
 def test_edge_directions_keep_translation_invariance_and_tell_mirror_images_apart():
     """Distances alone give a scene and its mirror image the same features; direction-aware messages do not,
     and stay invariant (h) / equivariant (x) to translations."""
@@ -128,24 +115,3 @@ def test_edge_directions_keep_translation_invariance_and_tell_mirror_images_apar
     h_t, x_t = directed(h, x + shift, edge_attr, graph)
     torch.testing.assert_close(h_t, h_out, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(x_t, x_out + shift, rtol=1e-9, atol=1e-9)
-
-
-def test_direction_scales_resolve_centimetre_offsets_and_keep_translation_invariance():
-    """tanh(s * r) copies of the relative vector: a 1 cm (0.02 unit) shift of the cube node moves the direction
-    features by ~s times more than the raw vector does; outputs stay translation-invariant."""
-    _, h, x, edge_attr, graph = _inputs("Lift")
-    torch.manual_seed(0)
-    geometry = MessageGeometry(edge_directions=True, direction_scales=(10.0, 40.0))
-    layer = EGCL(h.shape[-1], 8, num_coord_channels=x.shape[-2], geometry=geometry)
-    layer = layer.double()
-    relative = torch.zeros(1, 1, 1, 3, dtype=torch.float64)
-    shifted = relative + torch.tensor([0.02, 0.0, 0.0], dtype=torch.float64)
-    raw, steep, steepest = (layer._direction_features(shifted) - layer._direction_features(relative)).view(3, 3)[:, 0]
-    assert raw == pytest.approx(0.02)
-    assert steep == pytest.approx(torch.tanh(torch.tensor(0.2)).item())
-    assert steepest > 30 * raw
-    assert layer._direction_features(torch.full((1, 1, 1, 3), 50.0, dtype=torch.float64))[..., 3:].abs().max() <= 1.0
-    h_out, _ = layer(h, x, edge_attr, graph)
-    torch.testing.assert_close(layer(h, x + 0.7, edge_attr, graph)[0], h_out, rtol=1e-9, atol=1e-9)
-    with pytest.raises(ValueError, match="needs edge_directions"):
-        MessageGeometry(edge_directions=False, direction_scales=(10.0,))

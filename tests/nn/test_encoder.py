@@ -26,7 +26,6 @@ def _encoder(spec):
         num_node_ids=30,
         node_id_dim=8,
         num_edge_types=len(EdgeType),
-        geometry=MessageGeometry(distance_rbf=8),
         edge_dim=8,
         num_coord_channels=2,
     )
@@ -66,7 +65,7 @@ def test_film_parameters_are_per_graph():
 
 
 def test_shared_defaults_equal_the_policies_defaults():
-    """The nn defaults are what the policies use: direction-aware messages, no RBF, no direction scales."""
+    """The nn defaults are what the policies use: direction-aware messages."""
     from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 
     assert GraphDDPMConfig().message_geometry() == MessageGeometry()

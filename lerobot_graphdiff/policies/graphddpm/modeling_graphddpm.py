@@ -22,6 +22,7 @@ from lerobot_graphdiff.nn import (
     apply_film,
     egcl_stack,
 )
+from lerobot_graphdiff.nn.egnn import DEFAULT_GEOMETRY
 from lerobot_graphdiff.policies.graph_model import GraphTopology, ObservationEncoder
 from lerobot_graphdiff.policies.graph_policy import GraphPolicy, weighted_mse
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
@@ -43,7 +44,7 @@ class GraphNoisePredictor(nn.Module):
         num_edge_types: int,
         edge_dim: int,
         num_coord_channels: int,
-        geometry: MessageGeometry = MessageGeometry(),
+        geometry: MessageGeometry = DEFAULT_GEOMETRY,
     ):
         super().__init__()
         # Node input: the noisy trajectory and the encoder's embedding of that node.

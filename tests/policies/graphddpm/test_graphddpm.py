@@ -60,8 +60,6 @@ def test_factory_finds_the_plugin_policy(tiny):
         ({"inpaint_last_action": True, "n_obs_steps": 1}, "inpaint_last_action"),
         ({"ema_decay": 1.0}, "ema_decay"),
         ({"hidden_dim": 33}, "hidden_dim"),
-        ({"edge_directions": False, "direction_scales": [10.0]}, "needs edge_directions"),
-        ({"direction_scales": [10.0, 0.0]}, "direction_scales must be positive"),
         ({"graph_topology": {"node_names": []}}, "graph_topology lacks"),
         ({"graph_topology": get_task_spec("TwoArmTransport").to_dict(), "max_node_ids": 10}, "max_node_ids"),
     ],
