@@ -46,9 +46,8 @@ class EdgeType(enum.IntEnum):
     ROBOT_LINK = 0  # kinematic chain inside one robot (joint k -> joint k+1, joint7 -> each finger)
     BASE_LINK = 1  # virtual link joining the bases of two robots (TwoArmTransport)
     INTERACTION = 2  # robot gripper finger <-> object
-    # Object <-> every arm joint of every robot. Messages only see distances: with the fingers alone an object
-    # is known through two distances, which leaves its direction from the gripper undetermined (a policy then
-    # reaches to where the cube usually is). Distances to all nine robot nodes pin its position down.
+    # Object <-> every arm joint of every robot: the object's geometry reaches every arm node in one hop, where
+    # finger edges alone pass it up the kinematic chain one link per round (docs/design.md has the measurement).
     OBJECT_ARM = 3
 
 

@@ -1,10 +1,10 @@
 """An in-memory copy of a LeRobotDataset's training items, for datasets small enough to hold in RAM.
 
 ``LeRobotDataset.__getitem__`` rebuilds every observation/action window from Arrow columns on each access
-(~14 ms per item for a graph dataset on this CPU), which caps ``lerobot-train`` at ~60 samples/s while a
-GraphDDPM step runs at ~250. Low-dimensional datasets (no images, no random image transforms) give the same
-item for the same index every epoch, so computing each item once and indexing stacked tensors afterwards
-changes nothing but the speed.
+(~14 ms per item for a graph dataset on a 2-core CPU), which caps ``lerobot-train`` at ~55 samples/s while a
+GraphDDPM model step (configs/graphddpm_lift.json) runs at ~780 (benchmarks/bench_policies.py). Low-dimensional
+datasets (no images, no random image transforms) give the same item for the same index every epoch, so
+computing each item once and indexing stacked tensors afterwards changes nothing but the speed.
 """
 
 from __future__ import annotations
