@@ -8,7 +8,7 @@ PYTHON312 := $(shell for p in python3.12 $$(ls -d $$HOME/.pyenv/versions/3.12*/b
 export MUJOCO_GL ?= egl
 export TOKENIZERS_PARALLELISM := false
 
-.PHONY: setup main quick test clean
+.PHONY: setup ffmpeg-libs main quick test clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -n "$(PYTHON312)" || { echo "Python 3.12 not found: lerobot 0.6.1 requires it" >&2; exit 1; }
@@ -17,7 +17,17 @@ $(VENV)/.installed: pyproject.toml
 	$(VENV)/bin/pip install --quiet -e '.[test]'
 	touch $@
 
-setup: $(VENV)/.installed
+setup: $(VENV)/.installed ffmpeg-libs
+
+# torchcodec (pulled by lerobot[dataset]) loads FFmpeg's shared libraries when LeRobot starts; without them every
+# LeRobot command prints a ~100-line traceback and falls back to PyAV. apt-get installs them where it can (root or
+# passwordless sudo; the release's own FFmpeg, 4 to 8 all load); elsewhere one line says so (docs/install.md).
+ffmpeg-libs:
+	@if PATH="$$PATH:/sbin:/usr/sbin" ldconfig -p 2>/dev/null | grep -q 'libavdevice\.so\.'; then :; \
+	elif command -v apt-get >/dev/null 2>&1 && { [ "$$(id -u)" = 0 ] && sudo= || { sudo -n true 2>/dev/null && sudo=sudo; }; }; then \
+		echo "installing FFmpeg's shared libraries for torchcodec (apt-get install ffmpeg)"; \
+		$$sudo apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$sudo apt-get install -y -qq --no-install-recommends ffmpeg >/dev/null; \
+	else echo "note: FFmpeg's shared libraries are missing and apt-get cannot install them here: LeRobot commands print torchcodec's traceback (harmless, see docs/install.md)"; fi
 
 # ARGG: the recipe that solves Lift within 30 minutes on 2 cores (GraphDDPM: graphdiff-main --policy graphddpm, ~43 min)
 main: setup
