@@ -33,14 +33,14 @@ from typing import TYPE_CHECKING
 
 from lerobot_graphdiff.graph.spec import TASKS
 from lerobot_graphdiff.job_dirs import JobDirError, code_fingerprint, fresh_stage_dir, open_job_dir, reuse_or_build
+from lerobot_graphdiff.resources import SOURCE_ROOT, config_dir
 
 if TYPE_CHECKING:
     from conversion.convert import ConversionReport
     from conversion.generate_demos import GenerationReport
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-# Found from this file, not the current directory (an editable install keeps the repository's configs/).
-CONFIG_DIR = REPO_ROOT / "configs"
+# Found from this file, not the current directory: the repository's configs/, or the installed copy.
+CONFIG_DIR = config_dir()
 POLICIES = {"graphddpm": "GraphDDPM", "argg": "ARGG"}  # --policy -> the name the job prints
 FALLBACK_TASK = "Lift"  # every policy has a Lift config; other tasks use it until they have their own
 DEMO_SEED = 0
@@ -237,9 +237,9 @@ def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData
 
 
 def data_code(paths: Sequence[str]) -> str:
-    """:func:`~lerobot_graphdiff.job_dirs.code_fingerprint` of ``paths`` (relative to the repository) and
-    :data:`DATA_LIBRARIES`."""
-    return code_fingerprint([REPO_ROOT / path for path in paths], DATA_LIBRARIES)
+    """:func:`~lerobot_graphdiff.job_dirs.code_fingerprint` of ``paths`` (relative to the directory holding the
+    packages: the repository, or site-packages) and :data:`DATA_LIBRARIES`."""
+    return code_fingerprint([SOURCE_ROOT / path for path in paths], DATA_LIBRARIES)
 
 
 def file_sha256(path: Path) -> str:
