@@ -9,8 +9,10 @@ step embedding 256, ENV normalised).
 
 Printed per policy: parameters; training samples/s of the model step alone (pre-loaded, pre-processed
 batches: forward + backward + optimizer + ``update()``), end to end (LeRobot DataLoader + preprocessor +
-step) and end to end with the same windows gathered from in-memory columns (the data-loading ceiling); CPU latency of one action chunk (batch 1, ``predict_action_chunk``) at DDIM-10 and at the policy's
-default; and every policy's ratios to GraphDDPM and to diffusion.
+step) and end to end with the same windows gathered from in-memory columns (the data-loading ceiling); CPU
+latency of one action chunk (batch 1, ``predict_action_chunk``, the median of
+:func:`lerobot_graphdiff.evaluation.latency.chunk_latency_ms`) at DDIM-10 and at the policy's default; and every
+policy's ratios to GraphDDPM and to diffusion.
 
     python benchmarks/bench_policies.py --dataset-root DIR [--repo-id local/lift] [--policies graphddpm argg ...]
 """
@@ -36,6 +38,7 @@ from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.feature_utils import dataset_to_policy_features
 
 import lerobot_graphdiff  # noqa: F401  (registers the graph policies)
+from lerobot_graphdiff.evaluation.latency import chunk_latency_ms
 from lerobot_graphdiff.graph.features import ACTION, OBS_ENV_STATE, OBS_STATE
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
@@ -134,17 +137,6 @@ def use_ddim(policy, steps: int) -> None:
     holder.num_inference_steps = steps
 
 
-def chunk_latency_ms(policy, observation: dict, repeats: int) -> float:
-    policy.eval()
-    policy.reset()
-    policy.predict_action_chunk(observation)  # warm-up
-    start = time.perf_counter()
-    for _ in range(repeats):
-        policy.reset()
-        policy.predict_action_chunk(observation)
-    return (time.perf_counter() - start) / repeats * 1000
-
-
 def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
     torch.manual_seed(0)
     policy = make_policy(config, ds_meta=meta)
@@ -193,6 +185,7 @@ def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
 
     single = {k: v[:1] for k, v in ready[0].items() if k.startswith("observation.")}
     default_steps = (policy.diffusion if hasattr(policy, "diffusion") else policy).num_inference_steps
+    policy.eval()
     default_ms = chunk_latency_ms(policy, single, args.chunks)
     use_ddim(policy, 10)
     ddim_ms = chunk_latency_ms(policy, single, args.chunks)

@@ -48,7 +48,7 @@ class ConvertedDataset:
 
 @pytest.fixture(scope="session")
 def lift_demo_file(tmp_path_factory) -> Path:
-    from conversion.generate_demos import generate_demos
+    from conversion.demos.generate_demos import generate_demos
 
     path = tmp_path_factory.mktemp("demos") / "lift_ph.hdf5"
     generate_demos("Lift", LIFT_DEMOS, path, seed=0, progress=False)
@@ -57,7 +57,7 @@ def lift_demo_file(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def lift_dataset(tmp_path_factory, lift_demo_file) -> ConvertedDataset:
-    from conversion.convert import convert_robomimic_file
+    from conversion.to_lerobot.convert import convert_robomimic_file
 
     root = tmp_path_factory.mktemp("datasets") / "lift"
     report = convert_robomimic_file(lift_demo_file, root, repo_id="local/lift_test", progress=False)

@@ -99,7 +99,7 @@ def _unstable_warning_count(sim) -> int:
 
 def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[tuple[np.ndarray, str]]:
     """(first state, model XML) of every demo of a robomimic file of ``task`` (in its demo order), read once."""
-    from conversion.robomimic_reader import RobomimicFile
+    from conversion.to_lerobot.robomimic_reader import RobomimicFile
 
     with RobomimicFile(path) as source:
         if source.spec.task != task:

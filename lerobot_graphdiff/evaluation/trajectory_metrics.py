@@ -10,7 +10,8 @@ and ``â_k`` sample k (both in dataset units, i.e. after the policy's postproces
   windows — zero for a deterministic policy, large for a multi-modal one;
 - ``smoothness``: total variation of the commanded velocities, mean |â[h+1] - â[h]| summed over action dims
   (``smoothness_ground_truth`` is the same for the demos, for scale);
-- ``inference_ms``: median wall time of one ``predict_action_chunk`` call for a single observation.
+- ``inference_ms``: median wall time of one ``predict_action_chunk`` call for a single (preprocessed)
+  observation (:func:`~lerobot_graphdiff.evaluation.latency.chunk_call_s`).
 
 Held-out episodes are those converted from robomimic's ``mask/valid`` demos (recorded by graphdiff-convert);
 training windows are never used. Each window reaches the policy as a training item does (observation history and
@@ -19,17 +20,16 @@ action window), so a policy that inpaints its executed actions is scored with th
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from lerobot_graphdiff.evaluation.latency import chunk_call_s
 from lerobot_graphdiff.graph.features import ACTION, ACTION_IS_PAD, CONVERSION_INFO_FILE
+from lerobot_graphdiff.policies.loading import load_policy
 
 
 @dataclass
@@ -106,21 +106,6 @@ def check_not_trained_on(checkpoint: Path, root: Path, repo_id: str, episodes: l
         raise ValueError(f"{checkpoint} was trained on held-out episodes {leaked}")
 
 
-def load_policy(checkpoint: str | Path, device: str = "cpu"):
-    """(policy, preprocessor, postprocessor) of a saved LeRobot checkpoint (``pretrained_model`` dir)."""
-    from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
-
-    import lerobot_graphdiff  # noqa: F401  registers this project's policy types
-
-    cfg = PreTrainedConfig.from_pretrained(checkpoint)
-    cfg.device = device
-    policy = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).to(device).eval()
-    overrides = {"device_processor": {"device": device}}
-    pre, post = make_pre_post_processors(cfg, pretrained_path=str(checkpoint), preprocessor_overrides=overrides)
-    return policy, pre, post
-
-
 def _repeated(item: dict, keys: list[str], repeats: int) -> dict:
     return {k: item[k].unsqueeze(0).repeat(repeats, *([1] * item[k].dim())) for k in keys}
 
@@ -140,7 +125,7 @@ def evaluate_trajectory_metrics(
     repo_id = repo_id or f"local/{root.name}"
     episodes = episodes_in_mask(root, split)
     check_not_trained_on(Path(checkpoint), root, repo_id, episodes)
-    policy, pre, post = load_policy(checkpoint, device)
+    policy, pre, post = load_policy(checkpoint, device=device)
     return score_policy(policy, pre, post, root, repo_id, episodes, num_samples, stride, seed)
 
 
@@ -169,11 +154,8 @@ def score_policy(
         rows = np.flatnonzero(episode_of == ep)
         for offset in range(0, len(rows), stride):
             item = dataset[int(rows[offset])]
+            times.append(chunk_call_s(policy, pre(_repeated(item, keys, 1))))
             with torch.no_grad():
-                policy.reset()
-                t0 = time.perf_counter()
-                policy.predict_action_chunk(pre(_repeated(item, keys, 1)))
-                times.append(time.perf_counter() - t0)
                 policy.reset()
                 chunk = post(policy.predict_action_chunk(pre(_repeated(item, keys, num_samples))))
             pred = chunk.detach().cpu().numpy().astype(np.float64)  # (K, L, A)
@@ -198,32 +180,3 @@ def score_policy(
         num_windows=len(variances),
         num_samples=num_samples,
     )
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="graphdiff-metrics", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--checkpoint", required=True, type=Path, help="a pretrained_model directory")
-    parser.add_argument("--root", required=True, type=Path, help="the graphdiff-convert dataset")
-    parser.add_argument("--repo-id", default=None)
-    parser.add_argument("--split", default="valid", help="robomimic mask whose episodes are evaluated")
-    parser.add_argument("--num-samples", type=int, default=8)
-    parser.add_argument("--stride", type=int, default=10, help="evaluate every N-th frame")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--output", type=Path, default=None, help="also write the metrics as JSON")
-    args = parser.parse_args(argv)
-    try:
-        metrics = evaluate_trajectory_metrics(
-            args.checkpoint, args.root, args.repo_id, args.split, args.num_samples, args.stride, args.seed
-        )
-    except (FileNotFoundError, ValueError) as err:
-        print(f"graphdiff-metrics: error: {err}", file=sys.stderr)
-        return 2
-    for key, value in asdict(metrics).items():
-        print(f"{key:24s} {value:.6g}" if isinstance(value, float) else f"{key:24s} {value}")
-    if args.output:
-        args.output.write_text(json.dumps(asdict(metrics), indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

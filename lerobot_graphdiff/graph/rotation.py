@@ -2,7 +2,8 @@
 
 MuJoCo stores quaternions as (w, x, y, z); robosuite's observations use (x, y, z, w). The graph never stores
 quaternions: object orientations are 6D rotations (Zhou et al. 2019), the first two columns of the rotation
-matrix, which are continuous and free of the double cover q ~ -q.
+matrix, which are continuous and free of the double cover q ~ -q. Yaw is the angle of a frame's x-axis in the
+world xy-plane (a rotation about world z).
 """
 
 from __future__ import annotations
@@ -31,6 +32,36 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
+def rot_z(angle: float | np.ndarray) -> np.ndarray:
+    """The rotation by ``angle`` (rad) about z: (3, 3), or (..., 3, 3) for an array of angles."""
+    angle = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(angle), np.sin(angle)
+    zeros, ones = np.zeros_like(angle), np.ones_like(angle)
+    return np.stack([np.stack([c, -s, zeros], -1), np.stack([s, c, zeros], -1), np.stack([zeros, zeros, ones], -1)], -2)
+
+
+def matrix_yaw(mat: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations -> (...,) yaw: the angle of the rotated x-axis in the world xy-plane, in (-pi, pi]."""
+    mat = np.asarray(mat)
+    return np.arctan2(mat[..., 1, 0], mat[..., 0, 0])
+
+
+def quat_xyzw_yaw(quat_xyzw: np.ndarray) -> float:
+    """Rotation about world z of an object whose orientation (a robosuite (x, y, z, w) quaternion) is (about) a
+    pure yaw."""
+    return float(matrix_yaw(quat_wxyz_to_matrix(quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64)))))
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` (rad) wrapped into [-pi, pi)."""
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+def nearest_equivalent(angle: float, reference: float, period: float) -> float:
+    """The angle ``angle + k * period`` closest to ``reference``."""
+    return reference + wrap_angle((angle - reference) * 2 * np.pi / period) * period / (2 * np.pi)
+
+
 def fold_yaw_symmetry(mat: np.ndarray, order: int) -> np.ndarray:
     """(..., 3, 3) rotations of an object that looks the same after turning by 2*pi/order about its own z-axis ->
     the equivalent rotation R @ Rz(-k * 2*pi/order) whose yaw (angle of its x-axis in the world xy-plane) lies in
@@ -46,14 +77,8 @@ def fold_yaw_symmetry(mat: np.ndarray, order: int) -> np.ndarray:
     if order == 1:
         return mat
     period = 2 * np.pi / order
-    yaw = np.arctan2(mat[..., 1, 0], mat[..., 0, 0])
-    turn = -np.floor(yaw / period + 0.5) * period
-    c, s = np.cos(turn), np.sin(turn)
-    zeros, ones = np.zeros_like(turn), np.ones_like(turn)
-    rz = np.stack(
-        [np.stack([c, -s, zeros], -1), np.stack([s, c, zeros], -1), np.stack([zeros, zeros, ones], -1)], -2
-    )
-    return mat @ rz
+    turn = -np.floor(matrix_yaw(mat) / period + 0.5) * period
+    return mat @ rot_z(turn)
 
 
 def matrix_to_rot6d(mat: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ import logging
 import os
 import warnings
 
+from conversion.robomimic_layout import ENV_KWARGS, ENV_NAME
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.sim.joint_velocity import joint_velocity_controller_config, osc_pose_controller_config
 
@@ -94,9 +95,9 @@ def make_env_from_env_args(env_args: dict, controller: str = JOINT_VELOCITY, ren
     renamed. Raises ValueError for an env this project has no graph spec for.
     """
     robosuite = _quiet_import_robosuite()
-    env_name = env_args["env_name"]
+    env_name = env_args[ENV_NAME]
     spec = get_task_spec(env_name)
-    kwargs = dict(env_args.get("env_kwargs", {}))
+    kwargs = dict(env_args.get(ENV_KWARGS, {}))
     kwargs.update(
         controller_configs=controller_config(controller),
         has_renderer=False,

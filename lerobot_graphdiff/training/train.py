@@ -1,4 +1,4 @@
-"""``graphdiff-train``: ``lerobot-train`` with the training items held in memory.
+"""``lerobot-train`` with the training items held in memory (``graphdiff-train``, :func:`use_cached_items`).
 
 Same arguments, config files, checkpoints and logging as ``lerobot-train``: it *is* LeRobot's train loop, with
 only the dataset factory wrapped so that datasets without cameras are served from
@@ -60,15 +60,9 @@ def _keep_random_stream_on_resume(lerobot_train) -> None:
     torch.utils.data.DataLoader.__iter__ = iterator_keeping_restored_state
 
 
-def main() -> None:
-    from lerobot.scripts import lerobot_train
-
-    import lerobot_graphdiff  # noqa: F401  registers the graphddpm policy and the robosuite env
-
+def use_cached_items(lerobot_train) -> None:
+    """Patch LeRobot's train script module ``lerobot_train`` (``lerobot.scripts.lerobot_train``) in place: its
+    dataset factory serves datasets without cameras from memory, and a resumed run keeps the restored random
+    stream (see the module docstring). Its ``main()`` is then ``graphdiff-train``."""
     lerobot_train.make_train_eval_datasets = _cached_factory(lerobot_train.make_train_eval_datasets)
     _keep_random_stream_on_resume(lerobot_train)
-    lerobot_train.main()
-
-
-if __name__ == "__main__":
-    main()

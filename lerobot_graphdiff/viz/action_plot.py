@@ -1,4 +1,4 @@
-"""``graphdiff-plot-actions``: a PNG of one episode's per-joint actions over time.
+"""A PNG of one episode's per-joint actions over time (``graphdiff-plot-actions``).
 
 One subplot per robot, one line per action dimension (7 joint velocities / JOINT_VELOCITY_LIMIT and the
 gripper command, all in [-1, 1]), named from the dataset's feature names; the time axis is in seconds.
@@ -6,7 +6,6 @@ gripper command, all in [-1, 1]), named from the dataset's feature names; the ti
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import matplotlib
@@ -59,19 +58,3 @@ def save_action_plot(
     finally:
         plt.close(fig)
     return output
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--root", type=Path, required=True, help="converted dataset directory")
-    parser.add_argument("--episode", type=int, required=True, help="episode index")
-    parser.add_argument("--output", type=Path, required=True, help="PNG file to write")
-    parser.add_argument("--repo-id", default=None, help="dataset repo id (default local/<root name>)")
-    parser.add_argument("--dpi", type=int, default=DPI)
-    args = parser.parse_args(argv)
-    path = save_action_plot(args.root, args.episode, args.output, args.repo_id, args.dpi)
-    print(f"Wrote {path}")
-
-
-if __name__ == "__main__":
-    main()

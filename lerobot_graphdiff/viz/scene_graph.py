@@ -1,4 +1,4 @@
-"""``graphdiff-viz``: one episode's scene graph in 3D over time, in rerun.
+"""One episode's scene graph in 3D over time, in rerun (``graphdiff-viz``).
 
 Logged entities (timelines ``frame_index`` and ``time``, seconds since the episode start):
 
@@ -8,13 +8,11 @@ Logged entities (timelines ``frame_index`` and ``time``, seconds since the episo
 - ``action/robot<r>``: Scalars of robot r's action (joint velocities / limit and gripper command);
 - ``state/robot<r>``: Scalars of robot r's joint angles and finger positions.
 
-With ``--save FILE.rrd`` the recording goes to a file (open it with ``rerun FILE.rrd``); otherwise a viewer is
-spawned, or with ``--serve`` a web viewer is served for a remote browser.
+:func:`visualize_episode` writes them to an .rrd file, a spawned viewer or a served web viewer.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from pathlib import Path
@@ -161,27 +159,3 @@ def visualize_episode(
         except KeyboardInterrupt:
             logger.info("Ctrl-C received, stopping the server")
     return None
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--root", type=Path, required=True, help="converted dataset directory")
-    parser.add_argument("--episode", type=int, required=True, help="episode index")
-    parser.add_argument("--repo-id", default=None, help="dataset repo id (default local/<root name>)")
-    parser.add_argument("--save", type=Path, default=None, help="write this .rrd file instead of opening a viewer")
-    parser.add_argument(
-        "--serve", action="store_true", help="serve a web viewer (for a remote machine) instead of spawning one"
-    )
-    parser.add_argument("--web-port", type=int, default=9090)
-    parser.add_argument("--grpc-port", type=int, default=9876)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO)
-    path = visualize_episode(
-        args.root, args.episode, args.repo_id, args.save, args.serve, args.web_port, args.grpc_port
-    )
-    if path is not None:
-        print(f"Wrote {path} (open it with `rerun {path}`)")
-
-
-if __name__ == "__main__":
-    main()

@@ -9,10 +9,10 @@ import pytest
 import torch
 
 import lerobot_graphdiff  # noqa: F401  (registers the env type)
-from conversion.convert import CONVERSION_INFO_FILE
-from conversion.replay import StateReplayer, joint_velocity_actions
-from conversion.robomimic_reader import RobomimicFile
-from conversion.verify import verify_conversion
+from conversion.to_lerobot.convert import CONVERSION_INFO_FILE
+from conversion.to_lerobot.replay import StateReplayer, joint_velocity_actions
+from conversion.to_lerobot.robomimic_reader import RobomimicFile
+from conversion.to_lerobot.verify import verify_conversion
 from lerobot_graphdiff.envs.configuration_robosuite import RobosuiteEnvConfig
 from lerobot_graphdiff.envs.robosuite_env import RobosuiteGraphEnv, to_robosuite_action
 from lerobot_graphdiff.graph.features import ACTION, dataset_features
@@ -108,8 +108,8 @@ def test_observation_equals_converter_output_on_other_tasks(task, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.envs.utils import preprocess_observation
 
-    from conversion.convert import convert_robomimic_file
-    from conversion.generate_demos import generate_demos
+    from conversion.demos.generate_demos import generate_demos
+    from conversion.to_lerobot.convert import convert_robomimic_file
 
     demo_file = tmp_path / f"{task}.hdf5"
     generate_demos(task, 1, demo_file, seed=0, progress=False)

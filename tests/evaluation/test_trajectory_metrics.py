@@ -14,12 +14,12 @@ from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot_graphdiff.evaluation.trajectory_metrics import (
     episodes_in_mask,
     evaluate_trajectory_metrics,
-    main,
     score_policy,
     window_metrics,
 )
 from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
+from lerobot_graphdiff.scripts.graphdiff_metrics import main
 
 OBS_KEYS = (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)
 

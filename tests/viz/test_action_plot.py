@@ -8,7 +8,8 @@ import pytest
 from PIL import Image
 
 from lerobot_graphdiff.graph.features import ACTION
-from lerobot_graphdiff.viz.action_plot import DPI, SUBPLOT_SIZE, main, plot_actions
+from lerobot_graphdiff.scripts.graphdiff_plot_actions import main
+from lerobot_graphdiff.viz.action_plot import DPI, SUBPLOT_SIZE, plot_actions
 from lerobot_graphdiff.viz.episode import episode_count, load_episode
 
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import robosuite.utils.transform_utils as T
 
+from lerobot_graphdiff.graph.rotation import rot_z
+
 GRIPPER_OPEN = -1.0
 GRIPPER_CLOSED = 1.0
 # robosuite's default OSC_POSE output_max (what the stored controller config uses): m and rad per unit action.
@@ -88,26 +90,6 @@ def yaw_of(rotation: np.ndarray) -> float:
     """Yaw of a gripper frame: angle of its finger axis (x) in the world xy-plane, 0 = world y."""
     finger_axis = rotation[:, 0]
     return float(np.arctan2(-finger_axis[0], finger_axis[1]))
-
-
-def rot_z(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def wrap_angle(angle: float) -> float:
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
-
-
-def nearest_equivalent(angle: float, reference: float, period: float) -> float:
-    """The angle ``angle + k * period`` closest to ``reference``."""
-    return reference + wrap_angle((angle - reference) * 2 * np.pi / period) * period / (2 * np.pi)
-
-
-def quat_xyzw_yaw(quat_xyzw: np.ndarray) -> float:
-    """Rotation about world z of an object whose orientation is (about) a pure yaw."""
-    mat = T.quat2mat(np.asarray(quat_xyzw))
-    return float(np.arctan2(mat[1, 0], mat[0, 0]))
 
 
 class WaypointExpert(ABC):

@@ -8,18 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from conversion.experts.base import (
+from conversion.demos.experts.base import (
     GRIPPER_CLOSED,
     GRIPPER_OPEN,
     ArmTarget,
     Operator,
     Waypoint,
     WaypointExpert,
-    nearest_equivalent,
-    quat_xyzw_yaw,
-    rot_z,
-    wrap_angle,
 )
+from lerobot_graphdiff.graph.rotation import nearest_equivalent, quat_xyzw_yaw, rot_z, wrap_angle
 
 CARRY_Z = 1.05  # above the bins' walls (~0.95)
 LID_DROP = np.array([-0.2, -0.45, 0.87])  # lid handle position when set down on the free half of table 0

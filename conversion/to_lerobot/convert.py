@@ -1,4 +1,4 @@
-"""``graphdiff-convert``: robomimic hdf5 -> LeRobotDataset v3 with joint-velocity actions and graph columns.
+"""robomimic hdf5 -> LeRobotDataset v3 with joint-velocity actions and graph columns (``graphdiff-convert``).
 
 The dataset is written into a temporary directory beside the output and moved into place only once it is
 complete, so an error or Ctrl-C never leaves a partial dataset behind (nor harms the one ``--overwrite`` replaces).
@@ -8,12 +8,10 @@ validation demos that ``graphdiff-metrics`` scores must not leak into the normal
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import logging
 import shutil
-import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -22,9 +20,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from conversion.replay import EpisodeArrays, StateReplayer
-from conversion.robomimic_layout import MASK_GROUP, TRAIN_MASK
-from conversion.robomimic_reader import RobomimicFile, RobomimicFormatError
+from conversion.robomimic_layout import DATA_GROUP, MASK_GROUP, TRAIN_MASK
+from conversion.to_lerobot.replay import EpisodeArrays, StateReplayer
+from conversion.to_lerobot.robomimic_reader import RobomimicFile, RobomimicFormatError
 from lerobot_graphdiff.graph.features import (
     ACTION,
     CONVERSION_INFO_FILE,
@@ -274,7 +272,7 @@ def convert_robomimic_file(
         names = source.demo_names(filter_key)
         if not names:
             raise RobomimicFormatError(
-                source.path, "no demos to convert", key=f"mask/{filter_key}" if filter_key else "data"
+                source.path, "no demos to convert", key=f"{MASK_GROUP}/{filter_key}" if filter_key else DATA_GROUP
             )
         dataset = LeRobotDataset.create(
             repo_id,
@@ -321,69 +319,7 @@ def convert_robomimic_file(
             loop_seconds=loop_seconds,
         )
         if verify:
-            from conversion.verify import verify_conversion
+            from conversion.to_lerobot.verify import verify_conversion
 
             report.verify = verify_conversion(root, source, replayer, progress=progress).to_dict()
     return report
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="graphdiff-convert", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--input", required=True, type=Path, help="robomimic hdf5 file (low_dim layout)")
-    parser.add_argument("--output", required=True, type=Path, help="directory of the new LeRobotDataset")
-    parser.add_argument("--repo-id", default=None, help="dataset repo id (default: local/<output dir name>)")
-    parser.add_argument("--filter-key", default=None, help="convert only the demos of mask/<key> (e.g. train)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output dataset")
-    parser.add_argument(
-        "--skip-bad-demos", action="store_true", help="warn and skip demos with missing/NaN/empty arrays"
-    )
-    parser.add_argument(
-        "--verify", action="store_true", help="replay the converted actions open-loop and report success"
-    )
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    args = build_parser().parse_args(argv)
-    try:
-        report = convert_robomimic_file(
-            args.input,
-            args.output,
-            repo_id=args.repo_id,
-            filter_key=args.filter_key,
-            overwrite=args.overwrite,
-            skip_bad_demos=args.skip_bad_demos,
-            verify=args.verify,
-        )
-    except (RobomimicFormatError, FileExistsError) as err:
-        print(f"graphdiff-convert: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("graphdiff-convert: interrupted, nothing written", file=sys.stderr)
-        return 130
-    print(f"Wrote {report.num_episodes} episodes ({report.num_frames} frames) of {report.task} to {report.output}")
-    print(f"  repo_id: {report.repo_id}")
-    print(
-        f"  normalisation stats from {len(report.stats_episodes)} of {report.num_episodes} episodes: "
-        f"{report.stats_from} (listed in {CONVERSION_INFO_FILE})"
-    )
-    if report.skipped_demos:
-        print(f"  skipped {len(report.skipped_demos)} demos: {', '.join(report.skipped_demos)}")
-    print(f"  joint-velocity labels clipped to +-{JOINT_VELOCITY_LIMIT} rad/s: {100 * report.clipped_fraction:.2f} %")
-    if report.verify:
-        v = report.verify
-        print(
-            f"  verify: {v['num_success']}/{v['num_episodes']} episodes succeed open-loop "
-            f"({100 * v['success_rate']:.1f} %), joint tracking error mean {v['mean_tracking_error']:.4f} rad, "
-            f"max {v['max_tracking_error']:.4f} rad"
-        )
-    print(
-        f"  throughput: {report.frames_per_second:.0f} frames/s (state replay + writing; "
-        f"{report.seconds:.1f} s in all, with sim start-up)"
-    )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -9,7 +9,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-from conversion.experts.base import ArmTarget, Operator, Waypoint, WaypointExpert
+from conversion.demos.experts.base import ArmTarget, Operator, Waypoint, WaypointExpert
 
 STYLES = ("ph", "mh")
 _TASK_MODULES = {"Lift": "lift", "NutAssemblySquare": "square", "TwoArmTransport": "transport"}
@@ -18,7 +18,7 @@ _TASK_MODULES = {"Lift": "lift", "NutAssemblySquare": "square", "TwoArmTransport
 def expert_module(task: str) -> ModuleType:
     if task not in _TASK_MODULES:
         raise ValueError(f"No scripted expert for task {task!r}: expected one of {', '.join(_TASK_MODULES)}")
-    return importlib.import_module(f"conversion.experts.{_TASK_MODULES[task]}")
+    return importlib.import_module(f"{__name__}.{_TASK_MODULES[task]}")
 
 
 def expert_class(task: str) -> type[WaypointExpert]:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_graphdiff.job_dirs import (
+from lerobot_graphdiff.pipelines.job_dirs import (
     MARKER,
     JobDirError,
     code_fingerprint,

@@ -11,16 +11,10 @@ import h5py
 import numpy as np
 import pytest
 
-from conversion.experts import operators_for
-from conversion.generate_demos import generate_demos
-from conversion.robomimic_layout import (
-    ROBOT_OBS_SUFFIXES,
-    DemoRecord,
-    RobomimicWriter,
-    low_dim_obs_keys,
-    make_env_args,
-    split_train_valid,
-)
+from conversion.demos.experts import operators_for
+from conversion.demos.generate_demos import generate_demos
+from conversion.demos.robomimic_writer import DemoRecord, RobomimicWriter, make_env_args, split_train_valid
+from conversion.robomimic_layout import ROBOT_OBS_SUFFIXES, low_dim_obs_keys
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_env_from_env_args
 

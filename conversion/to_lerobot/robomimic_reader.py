@@ -1,7 +1,8 @@
 """Reading robomimic hdf5 files (v1.5 low-dim layout, also older v0.1 files) with checks that name the culprit.
 
 Only what robomimic itself writes is read: ``data.attrs["env_args"]``, and per demo ``states``, ``actions``,
-``attrs["model_file"]``, optionally ``obs`` / ``next_obs`` and ``mask/<filter_key>``.
+``attrs["model_file"]``, optionally ``obs`` / ``next_obs`` and ``mask/<filter_key>`` (the names of
+:mod:`conversion.robomimic_layout`).
 """
 
 from __future__ import annotations
@@ -14,7 +15,23 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from conversion.robomimic_layout import (
+    ACTIONS,
+    ATTR_ENV_ARGS,
+    ATTR_MODEL_FILE,
+    DATA_GROUP,
+    DEMO_PREFIX,
+    ENV_KWARGS,
+    ENV_NAME,
+    MASK_GROUP,
+    NEXT_OBS,
+    OBS,
+    STATES,
+)
 from lerobot_graphdiff.graph.spec import TaskGraphSpec, get_task_spec
+
+# Where a demo's model_file is, as error messages name it.
+MODEL_FILE_KEY = f"attrs/{ATTR_MODEL_FILE}"
 
 
 class RobomimicFormatError(ValueError):
@@ -43,7 +60,7 @@ class RobomimicDemo:
 
 
 def _demo_sort_key(name: str):
-    match = re.fullmatch(r"demo_(\d+)", name)
+    match = re.fullmatch(rf"{re.escape(DEMO_PREFIX)}(\d+)", name)
     return (0, int(match.group(1)), name) if match else (1, 0, name)
 
 
@@ -69,20 +86,21 @@ class RobomimicFile:
             raise
 
     def _check_header(self) -> None:
-        if "data" not in self._h5:
-            raise RobomimicFormatError(self.path, "no 'data' group: not a robomimic dataset", key="data")
-        raw = self._h5["data"].attrs.get("env_args")
+        if DATA_GROUP not in self._h5:
+            raise RobomimicFormatError(self.path, f"no '{DATA_GROUP}' group: not a robomimic dataset", key=DATA_GROUP)
+        env_args_key = f"{DATA_GROUP}.attrs/{ATTR_ENV_ARGS}"
+        raw = self._h5[DATA_GROUP].attrs.get(ATTR_ENV_ARGS)
         if raw is None:
-            raise RobomimicFormatError(self.path, "missing env_args: cannot rebuild the sim", key="data.attrs/env_args")
+            raise RobomimicFormatError(self.path, f"missing {ATTR_ENV_ARGS}: cannot rebuild the sim", key=env_args_key)
         try:
             self.env_args = json.loads(raw)
         except json.JSONDecodeError as err:
-            raise RobomimicFormatError(self.path, f"env_args is not JSON: {err}", key="data.attrs/env_args") from None
-        env_name = self.env_args.get("env_name")
+            raise RobomimicFormatError(self.path, f"{ATTR_ENV_ARGS} is not JSON: {err}", key=env_args_key) from None
+        env_name = self.env_args.get(ENV_NAME)
         try:
             self.spec: TaskGraphSpec = get_task_spec(env_name)
         except ValueError as err:
-            raise RobomimicFormatError(self.path, str(err), key="env_args/env_name") from None
+            raise RobomimicFormatError(self.path, str(err), key=f"{ATTR_ENV_ARGS}/{ENV_NAME}") from None
 
     def __enter__(self) -> RobomimicFile:
         return self
@@ -95,32 +113,32 @@ class RobomimicFile:
 
     @property
     def control_freq(self) -> float:
-        return float(self.env_args.get("env_kwargs", {}).get("control_freq", 20))
+        return float(self.env_args.get(ENV_KWARGS, {}).get("control_freq", 20))
 
     def demo_names(self, filter_key: str | None = None) -> list[str]:
         """Demo keys in numeric order, optionally restricted to ``mask/<filter_key>``."""
         if filter_key is None:
-            names = list(self._h5["data"].keys())
+            names = list(self._h5[DATA_GROUP].keys())
         else:
-            masks = self._h5.get("mask")
+            masks = self._h5.get(MASK_GROUP)
             if masks is None or filter_key not in masks:
                 available = sorted(masks.keys()) if masks is not None else []
                 raise RobomimicFormatError(
                     self.path,
                     f"no filter key {filter_key!r} (available: {available or 'none'})",
-                    key=f"mask/{filter_key}",
+                    key=f"{MASK_GROUP}/{filter_key}",
                 )
             names = [n.decode() if isinstance(n, bytes) else str(n) for n in masks[filter_key][()]]
-            missing = [n for n in names if n not in self._h5["data"]]
+            missing = [n for n in names if n not in self._h5[DATA_GROUP]]
             if missing:
                 raise RobomimicFormatError(
-                    self.path, f"mask lists demos that do not exist: {missing}", key=f"mask/{filter_key}"
+                    self.path, f"mask lists demos that do not exist: {missing}", key=f"{MASK_GROUP}/{filter_key}"
                 )
         return sorted(names, key=_demo_sort_key)
 
     def masks_of(self) -> dict[str, list[str]]:
         """Every filter key and its demos (empty if the file has no masks)."""
-        masks = self._h5.get("mask")
+        masks = self._h5.get(MASK_GROUP)
         if masks is None:
             return {}
         return {k: [n.decode() if isinstance(n, bytes) else str(n) for n in masks[k][()]] for k in masks}
@@ -128,24 +146,26 @@ class RobomimicFile:
     def read_demo(self, name: str) -> RobomimicDemo:
         """Load and validate one demo: ``states`` and ``actions`` present, finite and of one length, a non-empty
         ``model_file``, every ``obs/<k>`` / ``next_obs/<k>`` finite with one row per state."""
-        group = self._h5["data"].get(name)
+        group = self._h5[DATA_GROUP].get(name)
         if group is None:
             raise RobomimicFormatError(self.path, "no such demo", demo=name)
-        states, actions = (self._finite_array(group, name, key) for key in ("states", "actions"))
+        states, actions = (self._finite_array(group, name, key) for key in (STATES, ACTIONS))
         if states.ndim != 2 or len(states) == 0:
             raise RobomimicFormatError(
-                self.path, f"zero-length or malformed demo (states shape {states.shape})", demo=name, key="states"
+                self.path, f"zero-length or malformed demo (states shape {states.shape})", demo=name, key=STATES
             )
         if len(actions) != len(states):
             raise RobomimicFormatError(
-                self.path, f"{len(actions)} actions for {len(states)} states", demo=name, key="actions"
+                self.path, f"{len(actions)} actions for {len(states)} states", demo=name, key=ACTIONS
             )
-        model_file = group.attrs.get("model_file")
+        model_file = group.attrs.get(ATTR_MODEL_FILE)
         if model_file is None or not str(model_file).strip():
             problem = "missing" if model_file is None else "empty"
-            raise RobomimicFormatError(self.path, f"{problem} model_file attribute", demo=name, key="attrs/model_file")
+            raise RobomimicFormatError(
+                self.path, f"{problem} {ATTR_MODEL_FILE} attribute", demo=name, key=MODEL_FILE_KEY
+            )
         observations = self._observations(group, name, len(states))
-        next_obs = {k.split("/", 1)[1]: v for k, v in observations.items() if k.startswith("next_obs/")}
+        next_obs = {k.split("/", 1)[1]: v for k, v in observations.items() if k.startswith(f"{NEXT_OBS}/")}
         shapes = {k: v.shape for k, v in observations.items()}
         return RobomimicDemo(name, states, actions, str(model_file), next_obs, shapes)
 
@@ -163,7 +183,7 @@ class RobomimicFile:
         """Every ``obs/<k>`` and ``next_obs/<k>`` array, keyed by that path; each must be finite (if float) and
         have ``num_frames`` rows."""
         out = {}
-        for prefix in ("obs", "next_obs"):
+        for prefix in (OBS, NEXT_OBS):
             for key, dset in group[prefix].items() if prefix in group else ():
                 path, value = f"{prefix}/{key}", np.asarray(dset[()])
                 if value.ndim == 0 or len(value) != num_frames:

@@ -5,17 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from conversion.experts.base import (
+from conversion.demos.experts.base import (
     GRIPPER_CLOSED,
     GRIPPER_OPEN,
     ArmTarget,
     Operator,
     Waypoint,
     WaypointExpert,
-    nearest_equivalent,
-    quat_xyzw_yaw,
-    rot_z,
 )
+from lerobot_graphdiff.graph.rotation import nearest_equivalent, quat_xyzw_yaw, rot_z
 
 PEG_TOP_Z = 0.95  # top of peg1 (pegs_arena.xml: centre z 0.85, half height 0.1)
 NUT_HALF_THICKNESS = 0.01

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from conversion.robomimic_layout import low_dim_obs_shapes
-from conversion.robomimic_reader import RobomimicDemo, RobomimicFile, RobomimicFormatError
+from conversion.robomimic_layout import ACTIONS, STATES, low_dim_obs_shapes, robot_obs_key
+from conversion.to_lerobot.robomimic_reader import MODEL_FILE_KEY, RobomimicDemo, RobomimicFile, RobomimicFormatError
 from lerobot_graphdiff.graph.scene import SceneGraphReader
 from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROBOT
 from lerobot_graphdiff.sim.joint_velocity import JOINT_VELOCITY_LIMIT
@@ -80,7 +80,7 @@ class StateReplayer:
                 self.source.path,
                 f"states have {demo.states.shape[1]} columns, the rebuilt sim expects 1 + nq + nv = {expected}",
                 demo=demo.name,
-                key="states",
+                key=STATES,
             )
 
     def check_obs_shapes(self, demo: RobomimicDemo) -> None:
@@ -100,7 +100,7 @@ class StateReplayer:
             self.load_model(demo.model_file)
         except ET.ParseError as err:
             raise RobomimicFormatError(
-                self.source.path, f"model_file is not MJCF XML: {err}", demo=demo.name, key="attrs/model_file"
+                self.source.path, f"model_file is not MJCF XML: {err}", demo=demo.name, key=MODEL_FILE_KEY
             ) from None
 
     def replay(self, demo: RobomimicDemo) -> EpisodeArrays:
@@ -115,7 +115,7 @@ class StateReplayer:
                 self.source.path,
                 f"actions have {demo.actions.shape[1]} columns, expected {n_act} (OSC_POSE + gripper per robot)",
                 demo=demo.name,
-                key="actions",
+                key=ACTIONS,
             )
         positions = np.empty((T, spec.num_nodes, 3), np.float32)
         features = np.empty((T, spec.num_nodes, 7), np.float32)
@@ -137,7 +137,7 @@ class StateReplayer:
 
     def _final_arm_qpos(self, demo: RobomimicDemo, arm_q: np.ndarray) -> np.ndarray:
         """Joint angles after the last action: from ``next_obs`` if recorded, else a constant-speed guess."""
-        keys = [f"robot{r}_joint_pos" for r in range(self.spec.num_robots)]
+        keys = [robot_obs_key(r, "joint_pos") for r in range(self.spec.num_robots)]
         if all(k in demo.next_obs for k in keys):
             return np.stack([demo.next_obs[k][-1] for k in keys]).astype(np.float64)
         if len(arm_q) >= 2:

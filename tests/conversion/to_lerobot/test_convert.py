@@ -8,9 +8,9 @@ import h5py
 import numpy as np
 import pytest
 
-from conversion.convert import convert_robomimic_file
-from conversion.replay import StateReplayer
-from conversion.robomimic_reader import RobomimicFile
+from conversion.to_lerobot.convert import convert_robomimic_file
+from conversion.to_lerobot.replay import StateReplayer
+from conversion.to_lerobot.robomimic_reader import RobomimicFile
 from lerobot_graphdiff.graph.features import (
     ACTION,
     CONVERSION_INFO_FILE,
@@ -170,7 +170,7 @@ def test_cli_prints_throughput_and_dataset(tmp_path, lift_demo_file):
         [
             sys.executable,
             "-m",
-            "conversion.convert",
+            "lerobot_graphdiff.scripts.graphdiff_convert",
             "--input",
             str(lift_demo_file),
             "--output",

@@ -1,4 +1,4 @@
-"""``graphdiff-demos``: scripted-expert demonstrations written in robomimic's v1.5 low-dim hdf5 layout.
+"""Scripted-expert demonstrations written in robomimic's v1.5 low-dim hdf5 layout (``graphdiff-demos``).
 
 Each attempt resets the env with its own seed, lets a scripted operator drive it with OSC_POSE delta actions
 and keeps the demo only if ``env._check_success()`` holds at its end. ``--style ph`` uses one proficient
@@ -7,9 +7,6 @@ operator, ``--style mh`` cycles through several distinct ones (recorded as ``ep_
 
 from __future__ import annotations
 
-import argparse
-import signal
-import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -18,9 +15,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from conversion.experts import STYLES, expert_class, operators_for
-from conversion.robomimic_layout import DemoRecord, RobomimicWriter, make_env_args, robomimic_obs
-from lerobot_graphdiff.graph.spec import TASKS, get_task_spec
+from conversion.demos.experts import expert_class, operators_for
+from conversion.demos.robomimic_writer import DemoRecord, RobomimicWriter, make_env_args, robomimic_obs
+from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_task_env
 
 # A demo ends once success has held this many consecutive steps, so its last recorded state is a success.
@@ -162,40 +159,3 @@ def generate_demos(
     return GenerationReport(
         task, style, Path(output), num_demos, attempts, total_steps, time.perf_counter() - start, dict(used)
     )
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="graphdiff-demos", description=__doc__.splitlines()[0])
-    parser.add_argument("--task", required=True, choices=TASKS, help="robosuite task")
-    parser.add_argument("--num-demos", type=int, required=True, help="successful demos to write")
-    parser.add_argument("--output", type=Path, required=True, help="hdf5 file to write (replaced if it exists)")
-    parser.add_argument("--seed", type=int, default=0, help="base seed: the same seed gives the same file")
-    parser.add_argument("--noise", type=float, default=0.0, help="std of Gaussian noise on the arm action dims")
-    parser.add_argument("--style", choices=STYLES, default="ph", help="ph: one proficient operator, mh: several")
-    parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many episodes")
-    return parser
-
-
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    signal.signal(signal.SIGTERM, _interrupt)  # a killed run cleans up like Ctrl-C: no half-written file
-    try:
-        report = generate_demos(
-            args.task, args.num_demos, args.output, args.seed, args.noise, args.style, args.max_attempts
-        )
-    except (RuntimeError, ValueError) as err:
-        print(f"graphdiff-demos: error: {err}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"graphdiff-demos: interrupted, {args.output} not written", file=sys.stderr)
-        return 130
-    print(report.summary())
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

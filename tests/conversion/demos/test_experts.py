@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from conversion.experts import operators_for
-from conversion.experts.lift import LiftExpert
-from conversion.generate_demos import observe
+from conversion.demos.experts import operators_for
+from conversion.demos.experts.lift import LiftExpert
+from conversion.demos.generate_demos import observe
 from lerobot_graphdiff.sim.make import OSC_POSE, make_task_env
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_graphdiff.compare import (
+from lerobot_graphdiff.pipelines.compare import (
     CheckpointPruner,
     ComparisonRow,
     checkpoint_schedule,

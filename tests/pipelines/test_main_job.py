@@ -1,5 +1,6 @@
-"""The README's main job: its output directory, reusable data stages, config choice, console and summary, and the
-whole pipeline at smoke-test size (demos -> dataset -> lerobot-train -> lerobot-eval -> summary)."""
+"""The main job's pipeline: its config choice, stage console and logs, reusable data stages, and the whole
+pipeline at smoke-test size through graphdiff-main (demos -> dataset -> lerobot-train -> lerobot-eval -> summary).
+The command's options and output directory checks are tested in tests/scripts/test_graphdiff_main.py."""
 
 import json
 import re
@@ -10,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_graphdiff import main_job
-from lerobot_graphdiff.job_dirs import open_job_dir, record_path
-from lerobot_graphdiff.main_job import (
+from lerobot_graphdiff.pipelines import main_job
+from lerobot_graphdiff.pipelines.job_dirs import open_job_dir, record_path
+from lerobot_graphdiff.pipelines.main_job import (
     PreparedData,
     count_unstable_episodes,
     default_config,
@@ -25,40 +26,10 @@ from lerobot_graphdiff.main_job import (
 GRAPHDIFF_MAIN = str(Path(sys.executable).parent / "graphdiff-main")
 
 
-class _Stop(Exception):
-    """Raised by a stubbed stage: the test has seen what it wanted before any real work."""
-
-
-def _snapshot(root: Path) -> dict:
-    return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else None for p in sorted(root.rglob("*"))}
-
-
-def _stop(*args, **kwargs):
-    raise _Stop
-
-
-@pytest.mark.parametrize("as_cwd", [False, True])
-def test_main_refuses_a_foreign_output_dir_and_leaves_it_untouched(tmp_path, monkeypatch, capsys, as_cwd):
-    home = tmp_path / "home"
-    (home / ".ssh").mkdir(parents=True)
-    (home / ".ssh" / "id_ed25519").write_text("secret")
-    (home / "thesis.tex").write_text("years of work")
-    before = _snapshot(tmp_path)
-    monkeypatch.setattr(main_job, "prepare_data", _stop)  # the old code wiped the directory before this stage
-    if as_cwd:
-        monkeypatch.chdir(home)
-    for force in ([], ["--force"]):
-        with pytest.raises(SystemExit) as exit_:
-            main_job.main(["--quick", "--output-dir", "." if as_cwd else str(home), *force])
-        assert exit_.value.code == 2
-        assert "refusing to use or delete it" in capsys.readouterr().err
-    assert _snapshot(tmp_path) == before
-
-
 def test_default_config_is_found_from_any_current_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     config = default_config("graphddpm", "Lift")
-    assert config == Path(main_job.__file__).resolve().parent.parent / "configs" / "graphddpm_lift.json"
+    assert config == Path(main_job.__file__).resolve().parents[2] / "configs" / "graphddpm_lift.json"
     assert config.is_file() and json.loads(config.read_text())["policy"]["type"] == "graphddpm"
 
 
@@ -77,57 +48,6 @@ def test_a_task_without_its_own_config_falls_back_to_the_lift_config_and_says_so
     assert f"NutAssemblySquare trains with the Lift config {lift}" in capsys.readouterr().out
     with pytest.raises(FileNotFoundError, match="pass --config"):
         default_config("argg", "Lift", tmp_path)
-
-
-@pytest.fixture
-def captured_training(tmp_path, monkeypatch):
-    """main() up to its training stage, with stub configs and data: the train_policy kwargs it was called with."""
-    configs = tmp_path / "configs"
-    configs.mkdir()
-    _write_config(configs, "graphddpm_lift.json", "graphddpm")
-    _write_config(configs, "argg_lift.json", "argg")
-    monkeypatch.setattr(main_job, "CONFIG_DIR", configs)
-    monkeypatch.setattr(main_job, "prepare_data", lambda *args, **kwargs: None)
-    calls = []
-
-    def train_policy(*args, **kwargs):
-        calls.append(kwargs)
-        raise _Stop
-
-    monkeypatch.setattr(main_job, "train_policy", train_policy)
-
-    def run(*argv: str) -> dict:
-        with pytest.raises(_Stop):
-            main_job.main(["--quick", "--output-dir", str(tmp_path / "job"), *argv])
-        return calls[-1]
-
-    return configs, run
-
-
-@pytest.mark.parametrize(
-    "argv, config, name",
-    [
-        ([], "graphddpm_lift.json", "GraphDDPM"),
-        (["--task", "NutAssemblySquare"], "graphddpm_lift.json", "GraphDDPM"),
-        (["--policy", "argg"], "argg_lift.json", "ARGG"),
-        (["--policy", "argg", "--task", "TwoArmTransport"], "argg_lift.json", "ARGG"),
-    ],
-)
-def test_policy_and_task_choose_the_config(captured_training, capsys, argv, config, name):
-    configs, run = captured_training
-    kwargs = run(*argv)
-    assert f"--config_path={configs / config}" in kwargs["policy_args"]
-    assert f"training {name} for 4 steps" in capsys.readouterr().out
-
-
-def test_a_config_of_another_policy_type_is_refused(captured_training, tmp_path, capsys):
-    _, run = captured_training
-    other = _write_config(tmp_path, "mine.json", "diffusion")
-    with pytest.raises(SystemExit):
-        main_job.main(["--quick", "--output-dir", str(tmp_path / "job"), "--config", str(other)])
-    assert "pass --policy diffusion" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main_job.main(["--task", "Square"])
 
 
 def test_run_stage_shows_the_output_and_logs_the_exact_command(tmp_path, capsys):

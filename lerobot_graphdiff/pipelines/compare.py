@@ -1,4 +1,4 @@
-"""``graphdiff-compare``: GraphDDPM and LeRobot's built-in ``diffusion`` policy side by side.
+"""The ``graphdiff-compare`` pipeline: GraphDDPM and LeRobot's built-in ``diffusion`` policy side by side.
 
 The ``graphdiff-main`` pipeline, run once for the data and twice for training: the same scripted demos and
 LeRobotDataset (train split), GraphDDPM from ``configs/graphddpm_<task>.json`` (the Lift one where the task has
@@ -25,7 +25,7 @@ finished one (what ``checkpoints/last`` points at) and the equal-wall-clock cand
 
 The summary also counts, per evaluated checkpoint, the episodes that ended with an unstable simulation. The
 output directory is the job's own, with ``graphdiff-main``'s rerun semantics (the data stages are reused,
-training and evaluation rerun, ``--force`` starts over; see :mod:`lerobot_graphdiff.job_dirs`).
+training and evaluation rerun, ``--force`` starts over; see :mod:`lerobot_graphdiff.pipelines.job_dirs`).
 
 Caveat: the equal-wall-clock diffusion checkpoint is an intermediate one of a run scheduled for the full step
 count (its cosine learning rate has not decayed yet), which is what a user stopping that run early gets.
@@ -33,28 +33,22 @@ count (its cosine learning rate has not decayed yet), which is what a user stopp
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import shutil
-import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from lerobot_graphdiff.evaluation.latency import checkpoint_chunk_latency_ms
 from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
-from lerobot_graphdiff.job_dirs import fresh_stage_dir
-from lerobot_graphdiff.main_job import (
+from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir
+from lerobot_graphdiff.pipelines.main_job import (
     EVAL_SAMPLER,
-    FULL,
-    QUICK,
+    JobSize,
     PreparedData,
-    chunk_latency_ms,
     evaluate_policy,
     largest_divisor_at_most,
-    open_output_dir,
     prepare_data,
-    resolve_config,
     train_policy,
 )
 
@@ -226,52 +220,34 @@ def format_table(rows: list[ComparisonRow]) -> str:
     return "\n".join(lines)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="graphdiff-compare", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--task", default="Lift", choices=COMPARE_TASKS)
-    parser.add_argument("--output-dir", type=Path, default=None, help="default: outputs/compare/<task>")
-    parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes; the numbers mean nothing")
-    parser.add_argument(
-        "--config", type=Path, default=None, help="GraphDDPM train config (default: configs/graphddpm_<task>.json)"
-    )
-    parser.add_argument("--train-steps", type=int, default=None, help="for both policies")
-    parser.add_argument("--num-demos", type=int, default=None)
-    parser.add_argument("--eval-episodes", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
-    parser.add_argument(
-        "--warmup-steps",
-        type=int,
-        default=None,
-        help="LR warm-up of both policies (default: each policy's own, 500; set it for runs of a few hundred steps)",
-    )
-    parser.add_argument(
-        "--diffusion-checkpoints", type=int, default=120, help="diffusion checkpoints over its run (time resolution)"
-    )
-    parser.add_argument(
-        "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
-    )
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    size = QUICK if args.quick else FULL
-    num_demos = args.num_demos or size.num_demos
-    steps = args.train_steps or size.train_steps
-    episodes = args.eval_episodes or size.eval_episodes
-    config = resolve_config(parser, args.config, "graphddpm", args.task)
-    out_arg = args.output_dir or Path("outputs/compare") / args.task.lower()
-    out = open_output_dir(parser, out_arg, "graphdiff-compare", args.force)
+def run_comparison(
+    out: Path,
+    *,
+    task: str,
+    config: Path,
+    size: JobSize,
+    quick: bool,
+    num_demos: int,
+    steps: int,
+    episodes: int,
+    seed: int,
+    warmup_steps: int | None = None,
+    diffusion_checkpoints: int = 120,
+) -> tuple[list[ComparisonRow], dict]:
+    """The five stages in the job directory ``out``, each printed as it starts: the data, GraphDDPM trained with
+    ``config`` and diffusion (``diffusion_checkpoints`` checkpoints over its run), both for ``steps`` steps, and
+    every compared checkpoint evaluated on ``episodes`` episodes (eval seed ``seed``). ``warmup_steps`` sets both
+    policies' LR warm-up (default: each policy's own). Returns the evaluated rows and the summary written to
+    ``out/compare.json``.
+    """
     logs = out / "logs"
     train_config = json.loads(config.read_text())
     # Both policies train through graphdiff-train (items cached in memory: no loader workers) with GraphDDPM's
     # training seed.
     num_workers = 0
-    warmup = [] if args.warmup_steps is None else [f"--policy.scheduler_warmup_steps={args.warmup_steps}"]
-    start = time.perf_counter()
+    warmup = [] if warmup_steps is None else [f"--policy.scheduler_warmup_steps={warmup_steps}"]
 
-    data = prepare_data(args.task, num_demos, out, num_stages=5)
+    data = prepare_data(task, num_demos, out, num_stages=5)
 
     print(f"[3/5] training GraphDDPM for {steps} steps (log: {logs / 'train_graphddpm.log'})", flush=True)
     graph_log_freq = largest_divisor_at_most(steps, steps // 20)
@@ -287,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     graph_seconds = training_clock((logs / "train_graphddpm.log").read_text(), graph_log_freq)[steps]
 
-    save_freq, diffusion_log_freq = checkpoint_schedule(steps, args.diffusion_checkpoints)
+    save_freq, diffusion_log_freq = checkpoint_schedule(steps, diffusion_checkpoints)
     diffusion_dir, diffusion_log = out / "train" / "diffusion", logs / "train_diffusion.log"
     print(
         f"[4/5] training diffusion for {steps} steps, a checkpoint every {save_freq}, logged every "
@@ -303,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         diffusion_log,
         steps=steps,
         batch_size=size.batch_size,
-        policy_args=[*diffusion_policy_args(data, args.quick, num_workers, train_config["seed"]), *warmup],
+        policy_args=[*diffusion_policy_args(data, quick, num_workers, train_config["seed"]), *warmup],
         save_freq=save_freq,
         log_freq=diffusion_log_freq,
         on_line=pruner,
@@ -314,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     if diffusion_clock[same_time_step] > graph_seconds:
         print(f"  note: diffusion's first checkpoint already took longer than GraphDDPM's {graph_seconds:.0f} s")
 
-    print(f"[5/5] evaluating {episodes} seeded episodes per checkpoint (seed {args.seed})", flush=True)
+    print(f"[5/5] evaluating {episodes} seeded episodes per checkpoint (seed {seed})", flush=True)
     fresh_stage_dir(out, out / "eval")
     candidates = [
         ("GraphDDPM", "reference", steps, graph_seconds, graph_checkpoint, "graphddpm"),
@@ -336,16 +312,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {policy} ({comparison}): log {logs / f'eval_{name}.log'}", flush=True)
         info = evaluate_policy(
             checkpoint,
-            args.task,
+            task,
             out / "eval" / name,
             logs / f"eval_{name}.log",
             episodes=episodes,
             batch_size=size.eval_batch_size,
-            seed=args.seed,
+            seed=seed,
             episode_length=size.episode_length,
         )
         if policy not in latencies:  # the chunk latency depends on the architecture, not the weights
-            latencies[policy] = chunk_latency_ms(checkpoint)
+            latencies[policy] = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
         rows.append(
             ComparisonRow(
                 policy,
@@ -363,27 +339,17 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(ComparisonRow(**{**asdict(rows[1]), "comparison": "equal wall-clock"}))
 
     summary = {
-        "task": args.task,
-        "quick": args.quick,
+        "task": task,
+        "quick": quick,
         "num_demos": data.generation.num_demos,
         "train_episodes": len(data.train_episodes),
         "batch_size": size.batch_size,
         "eval_episodes": episodes,
-        "eval_seed": args.seed,
+        "eval_seed": seed,
         "eval_sampler": EVAL_SAMPLER,
         "train_time": "sum over log windows of log_freq * (updt_s + data_s) from the lerobot-train log",
         "dataset": str(data.dataset_root),
         "rows": [asdict(row) for row in rows],
     }
     (out / "compare.json").write_text(json.dumps(summary, indent=2))
-    print(f"\n== graphdiff-compare summary: {args.task} ({'quick smoke test' if args.quick else 'full run'}) ==")
-    print(f"{episodes} eval episodes (seed {args.seed}), DDIM-10, {len(data.train_episodes)} training episodes")
-    print(format_table(rows))
-    print("unstable: evaluation episodes that ended with an unstable simulation (counted as failures)")
-    print(f"json                 {out / 'compare.json'}")
-    print(f"total                {(time.perf_counter() - start) / 60:.1f} min")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return rows, summary

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from conversion.replay import StateReplayer
-from conversion.robomimic_reader import RobomimicFile
+from conversion.to_lerobot.replay import StateReplayer
+from conversion.to_lerobot.robomimic_reader import RobomimicFile
 from lerobot_graphdiff.graph.features import ACTION, CONVERSION_INFO_FILE
 from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROBOT
 

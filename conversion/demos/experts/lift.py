@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from conversion.experts.base import (
+from conversion.demos.experts.base import (
     GRIPPER_CLOSED,
     GRIPPER_OPEN,
     ArmTarget,
     Operator,
     Waypoint,
     WaypointExpert,
-    nearest_equivalent,
-    quat_xyzw_yaw,
 )
+from lerobot_graphdiff.graph.rotation import nearest_equivalent, quat_xyzw_yaw
 
 # Proportional approach (gain 0.5): the hand slows down as it nears each waypoint instead of stopping from full
 # speed in one step. The hover point is up to 3 cm off the cube (hover_jitter), corrected on the way down.

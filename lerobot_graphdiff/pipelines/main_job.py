@@ -1,4 +1,4 @@
-"""``graphdiff-main``: the whole pipeline in one command, from nothing to a measured success rate.
+"""The ``graphdiff-main`` pipeline: from nothing to a measured success rate.
 
 scripted demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``graphdiff-train`` (LeRobot's train loop
 with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite`` twice, with the object sizes
@@ -7,17 +7,18 @@ rates, episodes that ended with an unstable simulation, inference latency per ac
 checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test suite runs); its
 success rate means nothing.
 
-The output directory is the job's own (see :mod:`lerobot_graphdiff.job_dirs`): a rerun reuses the demos and the
-dataset when their inputs did not change and always retrains and re-evaluates; ``--force`` starts over. The
-console shows each stage, its log and the summary; the exact commands are at the top of the stage logs.
+The output directory is the job's own (see :mod:`lerobot_graphdiff.pipelines.job_dirs`): a rerun reuses the demos
+and the dataset when their inputs did not change and always retrains and re-evaluates; ``--force`` starts over.
+The console shows each stage, its log and the summary; the exact commands are at the top of the stage logs.
 
-The stages are functions (:func:`prepare_data`, :func:`train_policy`, :func:`evaluate_policy`,
-:func:`chunk_latency_ms`) that ``graphdiff-compare`` reuses for other policies.
+The stages are functions (:func:`prepare_data`, :func:`train_policy`, :func:`evaluate_policy`, and
+:func:`~lerobot_graphdiff.evaluation.latency.checkpoint_chunk_latency_ms` with :data:`EVAL_SAMPLER`) that
+``graphdiff-compare`` reuses for other policies; :func:`run_main_job` runs them in order. The command
+(:mod:`lerobot_graphdiff.scripts.graphdiff_main`) parses the options and prints the summary.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
@@ -25,19 +26,18 @@ import re
 import shlex
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from lerobot_graphdiff.graph.spec import TASKS
-from lerobot_graphdiff.job_dirs import JobDirError, code_fingerprint, fresh_stage_dir, open_job_dir, reuse_or_build
+from lerobot_graphdiff.evaluation.latency import checkpoint_chunk_latency_ms
+from lerobot_graphdiff.pipelines.job_dirs import code_fingerprint, fresh_stage_dir, reuse_or_build
 from lerobot_graphdiff.resources import SOURCE_ROOT, config_dir
 
 if TYPE_CHECKING:
-    from conversion.convert import ConversionReport
-    from conversion.generate_demos import GenerationReport
+    from conversion.demos.generate_demos import GenerationReport
+    from conversion.to_lerobot.convert import ConversionReport
 
 # Found from this file, not the current directory: the repository's configs/, or the installed copy.
 CONFIG_DIR = config_dir()
@@ -46,11 +46,12 @@ FALLBACK_TASK = "Lift"  # every policy has a Lift config; other tasks use it unt
 DEMO_SEED = 0
 DEMO_STYLE = "ph"
 # The code each data stage runs: a change in it (or a new version of these libraries) makes a rerun rebuild the
-# stage. The demos come from the scripted experts and the robomimic writer; the dataset from all of conversion/.
+# stage. The demos come from conversion/demos/ (the scripted experts, with the rotation helpers they import, and
+# the robomimic writer) and the layout's key names; the dataset from all of conversion/.
 DEMO_CODE = (
-    "conversion/generate_demos.py",
-    "conversion/experts",
+    "conversion/demos",
     "conversion/robomimic_layout.py",
+    "lerobot_graphdiff/graph/rotation.py",
     "lerobot_graphdiff/sim",
 )
 DATASET_CODE = ("conversion", "lerobot_graphdiff/graph", "lerobot_graphdiff/sim")
@@ -186,7 +187,7 @@ def generate_demo_file(task: str, num_demos: int, out: Path) -> tuple[Generation
     """``num_demos`` scripted demos (seed :data:`DEMO_SEED`) in robomimic's layout at ``out/demos/<task>_ph.hdf5``,
     reused from an earlier run of the job in ``out`` with the same task, number of demos and seed; returns
     ``(report, reused)``."""
-    from conversion.generate_demos import GenerationReport, generate_demos
+    from conversion.demos.generate_demos import GenerationReport, generate_demos
 
     target = out / "demos" / f"{task.lower()}_{DEMO_STYLE}.hdf5"
 
@@ -205,7 +206,7 @@ def generate_demo_file(task: str, num_demos: int, out: Path) -> tuple[Generation
 def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData, bool]:
     """Convert the demo file (with open-loop verification) into a LeRobotDataset at ``out/dataset``, reused from an
     earlier run of the job in ``out`` that converted the same demo file (by content); returns ``(data, reused)``."""
-    from conversion.convert import ConversionReport, convert_robomimic_file
+    from conversion.to_lerobot.convert import ConversionReport, convert_robomimic_file
     from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
 
     dataset_root = out / "dataset"
@@ -237,8 +238,8 @@ def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData
 
 
 def data_code(paths: Sequence[str]) -> str:
-    """:func:`~lerobot_graphdiff.job_dirs.code_fingerprint` of ``paths`` (relative to the directory holding the
-    packages: the repository, or site-packages) and :data:`DATA_LIBRARIES`."""
+    """:func:`~lerobot_graphdiff.pipelines.job_dirs.code_fingerprint` of ``paths`` (relative to the directory
+    holding the packages: the repository, or site-packages) and :data:`DATA_LIBRARIES`."""
     return code_fingerprint([SOURCE_ROOT / path for path in paths], DATA_LIBRARIES)
 
 
@@ -374,83 +375,43 @@ def largest_divisor_at_most(n: int, limit: int) -> int:
     return max(d for d in range(1, max(1, min(n, limit)) + 1) if n % d == 0)
 
 
-def chunk_latency_ms(checkpoint: Path, repeats: int = 10) -> float:
-    """Median wall time of one ``predict_action_chunk`` on a zero observation shaped like the policy's inputs
-    (passed once through the checkpoint's own preprocessor, which is not timed), with :data:`EVAL_SAMPLER`, for
-    any LeRobot policy checkpoint (the first, warm-up call is not counted)."""
-    import torch
-    from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
-
-    import lerobot_graphdiff  # noqa: F401  registers the policy types
-
-    cfg = PreTrainedConfig.from_pretrained(checkpoint)
-    for key, value in EVAL_SAMPLER.items():
-        setattr(cfg, key, value)
-    policy = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).eval()
-    preprocessor, _ = make_pre_post_processors(cfg, pretrained_path=str(checkpoint))
-    raw = {key: torch.zeros(1, cfg.n_obs_steps, *feature.shape) for key, feature in cfg.input_features.items()}
-    batch = preprocessor(raw)
-    times = []
-    with torch.no_grad():
-        for _ in range(repeats + 1):
-            t0 = time.perf_counter()
-            policy.predict_action_chunk(batch)
-            times.append(time.perf_counter() - t0)
-    return 1000 * sorted(times[1:])[len(times[1:]) // 2]
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="graphdiff-main", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--output-dir", type=Path, default=Path("outputs/main"))
-    parser.add_argument("--policy", choices=tuple(POLICIES), default="graphddpm")
-    parser.add_argument("--task", choices=TASKS, default="Lift")
-    parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes (seconds, not minutes)")
-    parser.add_argument(
-        "--config", type=Path, default=None, help="lerobot-train JSON config (default: configs/<policy>_<task>.json)"
-    )
-    parser.add_argument("--train-steps", type=int, default=None)
-    parser.add_argument("--num-demos", type=int, default=None)
-    parser.add_argument("--eval-episodes", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
-    parser.add_argument(
-        "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
-    )
-    return parser
-
-
-def resolve_config(parser: argparse.ArgumentParser, config: Path | None, policy: str, task: str) -> Path:
-    """``config`` (default :func:`default_config`) checked to train ``policy``; a bad one exits via ``parser``."""
-    try:
-        config = config or default_config(policy, task)
-        check_config_policy(config, policy)
-    except (FileNotFoundError, ValueError) as err:
-        parser.error(str(err))
+def choose_config(config: Path | None, policy: str, task: str) -> Path:
+    """``config`` (default :func:`default_config`) checked to train ``policy`` (:func:`check_config_policy`);
+    FileNotFoundError or ValueError saying what is wrong."""
+    config = config or default_config(policy, task)
+    check_config_policy(config, policy)
     return config
 
 
-def open_output_dir(parser: argparse.ArgumentParser, path: Path, tool: str, force: bool) -> Path:
-    """:func:`~lerobot_graphdiff.job_dirs.open_job_dir`, a refused directory exiting via ``parser``."""
-    try:
-        return open_job_dir(path, tool, force=force)
-    except JobDirError as err:
-        parser.error(str(err))
+@dataclass(frozen=True)
+class MainJobResult:
+    """What :func:`run_main_job` made and measured."""
+
+    data: PreparedData
+    checkpoint: Path
+    results: dict[str, dict]  # EVAL_DISTRIBUTIONS name -> evaluate_policy's result
+    latency_ms: float  # inference latency per action chunk (CPU, EVAL_SAMPLER)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    size = QUICK if args.quick else FULL
-    num_demos = args.num_demos or size.num_demos
-    steps = args.train_steps or size.steps_for(args.policy)
-    episodes = args.eval_episodes or size.eval_episodes
-    config = resolve_config(parser, args.config, args.policy, args.task)
-    out = open_output_dir(parser, args.output_dir, "graphdiff-main", args.force)
-    start = time.perf_counter()
+def run_main_job(
+    out: Path,
+    *,
+    task: str,
+    policy: str,
+    config: Path,
+    size: JobSize,
+    num_demos: int,
+    steps: int,
+    episodes: int,
+    seed: int,
+) -> MainJobResult:
+    """The four stages in the job directory ``out`` (opened by
+    :func:`~lerobot_graphdiff.pipelines.job_dirs.open_job_dir`), each printed as it starts: the data (:func:`prepare_data`), ``policy`` trained with ``config`` for ``steps``
+    steps, evaluated on ``episodes`` episodes of each of :data:`EVAL_DISTRIBUTIONS` (eval seed ``seed``), and its
+    chunk latency."""
+    data = prepare_data(task, num_demos, out)
 
-    data = prepare_data(args.task, num_demos, out)
-
-    print(f"[3/4] training {POLICIES[args.policy]} for {steps} steps (log: {out / 'logs' / 'train.log'})", flush=True)
+    print(f"[3/4] training {POLICIES[policy]} for {steps} steps (log: {out / 'logs' / 'train.log'})", flush=True)
     checkpoint = train_policy(
         data,
         fresh_stage_dir(out, out / "train"),
@@ -467,41 +428,14 @@ def main(argv: list[str] | None = None) -> int:
         eval_dir = fresh_stage_dir(out, out / "eval" / name)
         results[name] = evaluate_policy(
             checkpoint,
-            args.task,
+            task,
             eval_dir,
             log,
             episodes=episodes,
             batch_size=size.eval_batch_size,
-            seed=args.seed,
+            seed=seed,
             episode_length=size.episode_length,
             env_args=env_args,
         )
-    latency = chunk_latency_ms(checkpoint)
-
-    print("\n== graphdiff-main summary ==")
-    print(f"task                 {args.task} ({'quick smoke test' if args.quick else 'full run'})")
-    print(f"policy               {POLICIES[args.policy]} ({config})")
-    gen = data.generation
-    print(
-        f"demos                {data.demo_file} ({gen.num_demos} demos, expert success {100 * gen.success_rate:.0f} %)"
-    )
-    print(f"dataset              {data.dataset_root}")
-    print(f"checkpoint           {checkpoint}")
-    for name, info in results.items():
-        print(f"success rate         {info['pc_success']:.1f} % over {episodes} episodes, {name} objects (seed {args.seed})")
-    print(
-        "unstable simulations "
-        + ", ".join(f"{info['unstable_episodes']} of {episodes} ({name})" for name, info in results.items())
-        + " episodes ended with an unstable simulation (counted as failures)"
-    )
-    print(f"inference latency    {latency:.1f} ms per action chunk (CPU, DDIM-10)")
-    eval_s = sum(info["eval_s"] for info in results.values())
-    print(f"eval time            {eval_s:.0f} s ({60 * episodes * len(results) / max(eval_s, 1e-9):.1f} episodes/min)")
-    print(f"videos               {out / 'eval'}/<objects>/videos")
-    print(f"logs                 {out / 'logs'} (each starts with the exact command)")
-    print(f"total                {(time.perf_counter() - start) / 60:.1f} min")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    latency = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
+    return MainJobResult(data, checkpoint, results, latency)

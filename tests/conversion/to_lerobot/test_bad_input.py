@@ -12,8 +12,10 @@ import h5py
 import numpy as np
 import pytest
 
-from conversion.convert import convert_robomimic_file
-from conversion.robomimic_reader import RobomimicFormatError
+from conversion.to_lerobot.convert import convert_robomimic_file
+from conversion.to_lerobot.robomimic_reader import RobomimicFormatError
+
+CONVERT_CLI = [sys.executable, "-m", "lerobot_graphdiff.scripts.graphdiff_convert"]  # graphdiff-convert
 
 
 def _set_env_name(f, name):
@@ -134,7 +136,7 @@ def test_unknown_filter_key(tmp_path, lift_demo_file):
 def test_cli_reports_errors_without_traceback(tmp_path, lift_demo_file, edited_copy):
     bad = edited_copy(lift_demo_file, tmp_path / "bad.hdf5", DEMO_LEVEL["missing states"][0])
     proc = subprocess.run(
-        [sys.executable, "-m", "conversion.convert", "--input", str(bad), "--output", str(tmp_path / "out")],
+        [*CONVERT_CLI, "--input", str(bad), "--output", str(tmp_path / "out")],
         capture_output=True,
         text=True,
         timeout=300,
@@ -153,7 +155,7 @@ def test_ctrl_c_leaves_no_partial_dataset(tmp_path, lift_demo_file):
             f.copy(f[f"data/{names[i % len(names)]}"], f["data"], name=f"demo_{len(names) + i}")
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "conversion.convert", "--input", str(big), "--output", str(out)],
+        [*CONVERT_CLI, "--input", str(big), "--output", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -1,0 +1,29 @@
+"""Loading a saved LeRobot policy checkpoint (this project's policy types or LeRobot's own)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def load_policy(checkpoint: str | Path, device: str = "cpu", overrides: dict | None = None):
+    """(policy, preprocessor, postprocessor) of a saved LeRobot checkpoint (a ``pretrained_model`` directory).
+
+    The policy is in eval mode on ``device``, where the preprocessor also puts its batches. ``overrides`` set
+    config fields before the policy is built (e.g. ``{"noise_scheduler_type": "DDIM", "num_inference_steps":
+    10}`` for another sampler).
+    """
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    import lerobot_graphdiff  # noqa: F401  registers this project's policy types
+
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    cfg.device = device
+    for key, value in (overrides or {}).items():
+        setattr(cfg, key, value)
+    policy = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).to(device).eval()
+    processor_overrides = {"device_processor": {"device": device}}
+    pre, post = make_pre_post_processors(
+        cfg, pretrained_path=str(checkpoint), preprocessor_overrides=processor_overrides
+    )
+    return policy, pre, post

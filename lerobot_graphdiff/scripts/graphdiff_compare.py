@@ -1,0 +1,83 @@
+"""``graphdiff-compare``: GraphDDPM and LeRobot's built-in ``diffusion`` policy side by side.
+
+What is compared and how is described in :mod:`lerobot_graphdiff.pipelines.compare`
+(:func:`~lerobot_graphdiff.pipelines.compare.run_comparison`); this command picks the job's size and GraphDDPM's
+config from its options, opens the output directory and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from lerobot_graphdiff.pipelines.compare import COMPARE_TASKS, format_table, run_comparison
+from lerobot_graphdiff.pipelines.main_job import FULL, QUICK
+from lerobot_graphdiff.scripts.graphdiff_main import open_output_dir, resolve_config
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="graphdiff-compare", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="Lift", choices=COMPARE_TASKS)
+    parser.add_argument("--output-dir", type=Path, default=None, help="default: outputs/compare/<task>")
+    parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes; the numbers mean nothing")
+    parser.add_argument(
+        "--config", type=Path, default=None, help="GraphDDPM train config (default: configs/graphddpm_<task>.json)"
+    )
+    parser.add_argument("--train-steps", type=int, default=None, help="for both policies")
+    parser.add_argument("--num-demos", type=int, default=None)
+    parser.add_argument("--eval-episodes", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
+    parser.add_argument(
+        "--warmup-steps",
+        type=int,
+        default=None,
+        help="LR warm-up of both policies (default: each policy's own, 500; set it for runs of a few hundred steps)",
+    )
+    parser.add_argument(
+        "--diffusion-checkpoints", type=int, default=120, help="diffusion checkpoints over its run (time resolution)"
+    )
+    parser.add_argument(
+        "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    size = QUICK if args.quick else FULL
+    num_demos = args.num_demos or size.num_demos
+    steps = args.train_steps or size.train_steps
+    episodes = args.eval_episodes or size.eval_episodes
+    config = resolve_config(parser, args.config, "graphddpm", args.task)
+    out_arg = args.output_dir or Path("outputs/compare") / args.task.lower()
+    out = open_output_dir(parser, out_arg, "graphdiff-compare", args.force)
+    start = time.perf_counter()
+
+    rows, summary = run_comparison(
+        out,
+        task=args.task,
+        config=config,
+        size=size,
+        quick=args.quick,
+        num_demos=num_demos,
+        steps=steps,
+        episodes=episodes,
+        seed=args.seed,
+        warmup_steps=args.warmup_steps,
+        diffusion_checkpoints=args.diffusion_checkpoints,
+    )
+
+    print(f"\n== graphdiff-compare summary: {args.task} ({'quick smoke test' if args.quick else 'full run'}) ==")
+    print(f"{episodes} eval episodes (seed {args.seed}), DDIM-10, {summary['train_episodes']} training episodes")
+    print(format_table(rows))
+    print("unstable: evaluation episodes that ended with an unstable simulation (counted as failures)")
+    print(f"json                 {out / 'compare.json'}")
+    print(f"total                {(time.perf_counter() - start) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""``graphdiff-demos``: scripted-expert demonstrations written in robomimic's v1.5 low-dim hdf5 layout.
+
+The demos come from :func:`conversion.demos.generate_demos.generate_demos`; this command prints its report.
+Exit codes: 0 done, 1 the expert succeeded in too few attempts (or a bad ``--num-demos`` / ``--noise``), 130
+interrupted (Ctrl-C or SIGTERM: nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from conversion.demos.experts import STYLES
+from conversion.demos.generate_demos import generate_demos
+from lerobot_graphdiff.graph.spec import TASKS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="graphdiff-demos", description=__doc__.splitlines()[0])
+    parser.add_argument("--task", required=True, choices=TASKS, help="robosuite task")
+    parser.add_argument("--num-demos", type=int, required=True, help="successful demos to write")
+    parser.add_argument("--output", type=Path, required=True, help="hdf5 file to write (replaced if it exists)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed: the same seed gives the same file")
+    parser.add_argument("--noise", type=float, default=0.0, help="std of Gaussian noise on the arm action dims")
+    parser.add_argument("--style", choices=STYLES, default="ph", help="ph: one proficient operator, mh: several")
+    parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many episodes")
+    return parser
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _interrupt)  # a killed run cleans up like Ctrl-C: no half-written file
+    try:
+        report = generate_demos(
+            args.task, args.num_demos, args.output, args.seed, args.noise, args.style, args.max_attempts
+        )
+    except (RuntimeError, ValueError) as err:
+        print(f"graphdiff-demos: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"graphdiff-demos: interrupted, {args.output} not written", file=sys.stderr)
+        return 130
+    print(report.summary())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""graphdiff-main's options: the output directory it refuses, and the config that --policy, --task and --config
+choose (the stages stubbed: nothing is trained)."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from lerobot_graphdiff.pipelines import main_job
+from lerobot_graphdiff.scripts import graphdiff_main
+
+
+class _Stop(Exception):
+    """Raised by a stubbed stage: the test has seen what it wanted before any real work."""
+
+
+def _snapshot(root: Path) -> dict:
+    return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else None for p in sorted(root.rglob("*"))}
+
+
+def _stop(*args, **kwargs):
+    raise _Stop
+
+
+@pytest.mark.parametrize("as_cwd", [False, True])
+def test_main_refuses_a_foreign_output_dir_and_leaves_it_untouched(tmp_path, monkeypatch, capsys, as_cwd):
+    home = tmp_path / "home"
+    (home / ".ssh").mkdir(parents=True)
+    (home / ".ssh" / "id_ed25519").write_text("secret")
+    (home / "thesis.tex").write_text("years of work")
+    before = _snapshot(tmp_path)
+    monkeypatch.setattr(main_job, "prepare_data", _stop)  # the directory must be refused before this stage
+    if as_cwd:
+        monkeypatch.chdir(home)
+    for force in ([], ["--force"]):
+        with pytest.raises(SystemExit) as exit_:
+            graphdiff_main.main(["--quick", "--output-dir", "." if as_cwd else str(home), *force])
+        assert exit_.value.code == 2
+        assert "refusing to use or delete it" in capsys.readouterr().err
+    assert _snapshot(tmp_path) == before
+
+
+def _config_of(directory: Path, name: str, policy_type: str) -> Path:
+    """A lerobot-train config file ``directory/name`` of ``policy_type`` (nothing else in it)."""
+    path = directory / name
+    path.write_text(json.dumps({"policy": {"type": policy_type}}))
+    return path
+
+
+@pytest.fixture
+def captured_training(tmp_path, monkeypatch):
+    """main() up to its training stage, with stub configs and data: the train_policy kwargs it was called with."""
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    for policy in ("graphddpm", "argg"):
+        _config_of(configs, f"{policy}_lift.json", policy)
+    monkeypatch.setattr(main_job, "CONFIG_DIR", configs)
+    monkeypatch.setattr(main_job, "prepare_data", lambda *args, **kwargs: None)
+    calls = []
+
+    def train_policy(*args, **kwargs):
+        calls.append(kwargs)
+        raise _Stop
+
+    monkeypatch.setattr(main_job, "train_policy", train_policy)
+
+    def run(*argv: str) -> dict:
+        with pytest.raises(_Stop):
+            graphdiff_main.main(["--quick", "--output-dir", str(tmp_path / "job"), *argv])
+        return calls[-1]
+
+    return configs, run
+
+
+@pytest.mark.parametrize(
+    "argv, config, name",
+    [
+        ([], "graphddpm_lift.json", "GraphDDPM"),
+        (["--task", "NutAssemblySquare"], "graphddpm_lift.json", "GraphDDPM"),
+        (["--policy", "argg"], "argg_lift.json", "ARGG"),
+        (["--policy", "argg", "--task", "TwoArmTransport"], "argg_lift.json", "ARGG"),
+    ],
+)
+def test_policy_and_task_choose_the_config(captured_training, capsys, argv, config, name):
+    configs, run = captured_training
+    kwargs = run(*argv)
+    assert f"--config_path={configs / config}" in kwargs["policy_args"]
+    assert f"training {name} for 4 steps" in capsys.readouterr().out
+
+
+def test_a_config_of_another_policy_type_is_refused(captured_training, tmp_path, capsys):
+    _, run = captured_training
+    other = _config_of(tmp_path, "mine.json", "diffusion")
+    with pytest.raises(SystemExit):
+        graphdiff_main.main(["--quick", "--output-dir", str(tmp_path / "job"), "--config", str(other)])
+    assert "pass --policy diffusion" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        graphdiff_main.main(["--task", "Square"])
