@@ -1,13 +1,18 @@
 """The installed package as a newcomer meets it: LeRobot's commands start without torchcodec's traceback, and
 LeRobot's eval videos are still written."""
 
+import json
+import re
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parent.parent
 
 
 def test_graphdiff_train_help_prints_no_traceback():
@@ -36,3 +41,42 @@ def test_lerobot_eval_videos_are_written_and_decoded(tmp_path):
     decoded = decode_video_frames(path, [0.0, 0.5], tolerance_s=0.05, backend=get_safe_default_video_backend())
     assert tuple(decoded.shape) == (2, 3, 48, 64)
     assert abs(float(decoded[1].mean()) * 255 - 100) < 5  # frame 4 of a ramp in steps of 25
+
+
+@pytest.mark.slow
+def test_a_wheel_installed_elsewhere_runs_the_quick_job_and_the_converter(tmp_path):
+    """Built from the repository and installed non-editable into a fresh virtual environment (which reuses
+    ``.venv``'s dependencies through a path entry, not its editable install), ``graphdiff-main --quick`` and
+    ``graphdiff-convert`` run from another directory and use the configs the wheel installed."""
+    wheel_dir, fresh, elsewhere = tmp_path / "wheel", tmp_path / "fresh", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", wheel_dir, REPO])
+    (wheel,) = wheel_dir.glob("lerobot_policy_graphdiff-*.whl")
+    _run([sys.executable, "-m", "venv", "--without-pip", fresh])
+    python = fresh / "bin" / "python"
+    _run([sys.executable, "-m", "pip", "--python", python, "install", "--quiet", "--no-deps", "--no-index", wheel])
+    site_packages = Path(_run([python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"]).strip())
+    (site_packages / "reuse_dev_venv.pth").write_text(sysconfig.get_path("purelib") + "\n")
+
+    where = _run([python, "-c", "import lerobot_graphdiff, conversion; print(lerobot_graphdiff.__file__, conversion.__file__)"])
+    assert all(Path(path).is_relative_to(site_packages) for path in where.split()), where
+
+    job = elsewhere / "job"
+    out = _run([fresh / "bin" / "graphdiff-main", "--quick", "--output-dir", job], cwd=elsewhere)
+    summary = out.split("== graphdiff-main summary ==")[-1]
+    assert re.search(r"success rate\s+[\d.]+ % over 2 episodes, randomised objects", summary), out[-3000:]
+    train_command = (job / "logs" / "train.log").read_text().splitlines()[0]
+    installed_config = fresh / "share" / "lerobot_graphdiff" / "configs" / "graphddpm_lift.json"
+    assert f"--config_path={installed_config}" in train_command, train_command
+    assert str(REPO) not in train_command
+
+    (demos,) = job.glob("demos/*.hdf5")
+    _run([fresh / "bin" / "graphdiff-convert", "--input", demos, "--output", elsewhere / "converted"], cwd=elsewhere)
+    info = json.loads((elsewhere / "converted" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] > 0
+
+
+def _run(cmd: list, cwd: Path | None = None) -> str:
+    proc = subprocess.run([str(part) for part in cmd], capture_output=True, text=True, timeout=900, cwd=cwd, check=False)
+    assert proc.returncode == 0, f"{cmd}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    return proc.stdout

@@ -122,9 +122,24 @@ class PreparedData:
     conversion: ConversionReport
 
 
-def cli(name: str) -> str:
-    """Path of a console script installed next to this interpreter (lerobot-train, lerobot-eval, ...)."""
-    return str(Path(sys.executable).parent / name)
+# The commands a job runs, as modules of this interpreter: found wherever the packages are installed, also where
+# the console scripts are not beside the interpreter (a user or --prefix install, a venv reusing another's packages).
+COMMAND_MODULES = {
+    "graphdiff-train": "lerobot_graphdiff.scripts.graphdiff_train",
+    "lerobot-eval": "lerobot.scripts.lerobot_eval",
+}
+
+
+def _command_name(cmd: Sequence[str]) -> str:
+    """What a person calls ``cmd``: the command of a module run (``-m``), else the program's file name."""
+    if len(cmd) > 2 and cmd[1] == "-m":
+        return next((name for name, module in COMMAND_MODULES.items() if module == cmd[2]), cmd[2])
+    return Path(cmd[0]).name
+
+
+def cli(name: str) -> list[str]:
+    """The command line that runs command ``name`` (a key of :data:`COMMAND_MODULES`) with this interpreter."""
+    return [sys.executable, "-m", COMMAND_MODULES[name]]
 
 
 def default_config(policy: str, task: str, config_dir: Path | None = None) -> Path:
@@ -174,7 +189,7 @@ def run_stage(cmd: list[str], log: Path, on_line: Callable[[str], None] | None =
         proc.wait()
     if proc.returncode != 0:
         tail = log.read_text().splitlines()[-30:]
-        raise SystemExit(f"stage failed ({proc.returncode}): {Path(cmd[0]).name}; log {log}\n" + "\n".join(tail))
+        raise SystemExit(f"stage failed ({proc.returncode}): {_command_name(cmd)}; log {log}\n" + "\n".join(tail))
 
 
 def _worth_showing(line: str) -> bool:
@@ -295,7 +310,7 @@ def train_policy(
     """
     run_stage(
         [
-            cli("graphdiff-train"),
+            *cli("graphdiff-train"),
             "--num_workers=0",
             *policy_args,
             f"--dataset.repo_id={data.repo_id}",
@@ -340,7 +355,7 @@ def evaluate_policy(
     log belongs to a counted episode.
     """
     cmd = [
-        cli("lerobot-eval"),
+        *cli("lerobot-eval"),
         f"--policy.path={checkpoint}",
         "--env.type=robosuite",
         f"--env.task={task}",

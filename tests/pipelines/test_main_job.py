@@ -175,5 +175,6 @@ def test_quick_main_job_prints_a_measured_success_rate(tmp_path, policy):
     # The console names stages and logs, not commands; the logs start with the exact commands.
     assert "$ " not in proc.stdout and "--dataset.episodes" not in proc.stdout
     for name, program in (("train.log", "graphdiff-train"), ("eval_randomised.log", "lerobot-eval")):
+        module = main_job.COMMAND_MODULES[program]
         command = (out / "logs" / name).read_text().splitlines()[0]
-        assert command.startswith("$ ") and Path(shlex.split(command[2:])[0]).name == program
+        assert command.startswith("$ ") and shlex.split(command[2:])[:3] == [sys.executable, "-m", module]
