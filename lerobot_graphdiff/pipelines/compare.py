@@ -1,41 +1,34 @@
 """The ``graphdiff-compare`` pipeline: GraphDDPM and LeRobot's built-in ``diffusion`` policy side by side.
 
-The ``graphdiff-main`` pipeline, run once for the data and twice for training: the same scripted demos and
+The ``graphdiff-main`` pipeline, run once for the data and several times for training: the same scripted demos and
 LeRobotDataset (train split), GraphDDPM from ``configs/graphddpm_<task>.json`` (the Lift one where the task has
 none) and ``diffusion`` with the Diffusion Policy settings used for comparisons (state-only: ``observation.state``
 and ``observation.environment_state``; horizon 16, 8 action steps, 2 observation steps, U-Net 256-512-1024 with a
-256-d step embedding, MIN_MAX normalization of the environment state too), both for the same number of steps
-with the same batch size, training seed and cached data loading (``graphdiff-train``). Every checkpoint is
-evaluated by ``lerobot-eval`` on the same seeded episodes with the same sampler (DDIM-10), and the success rates
-are printed next to each other (and written to ``compare.json``) at
+256-d step embedding, MIN_MAX normalization of the environment state too), with the same batch size, training
+seed and cached data loading (``graphdiff-train``). Every trained policy is evaluated by ``lerobot-eval`` on the
+same seeded episodes (objects re-randomised at each reset, as in the demos) with the same sampler (DDIM-10):
 
-- **equal training steps**: both final checkpoints;
-- **equal training wall-clock**: GraphDDPM's final checkpoint against the last diffusion checkpoint whose
-  training time had not yet exceeded GraphDDPM's (diffusion is the slower one per step).
+- **equal training wall-clock**: diffusion trained for the steps that fit in GraphDDPM's training time, as a run
+  of its own (its cosine LR schedule ends there, its warm-up is at most a tenth of it), not a checkpoint of a
+  longer run. The step count comes from a short timing run of diffusion (:func:`steps_within`);
+- **equal training steps**: diffusion trained for GraphDDPM's step count, or for ``diffusion_steps`` where that
+  many do not fit (the row then says how many it got).
 
-Training time is measured from the train log, identically for both policies: lerobot-train logs, every
-``log_freq`` steps, the mean update time (``updt_s``) and data time (``data_s``, loading + preprocessing) per
-step over that window; the time at step ``s`` is the sum of ``log_freq * (updt_s + data_s)`` over the windows
-up to ``s``. It counts the optimisation loop only (first-batch worker start-up included), not process
-start-up, dataset loading or checkpoint writing, so diffusion's frequent checkpoints cost it nothing.
-``log_freq`` divides the checkpoint interval and the step count (:func:`checkpoint_schedule`), so every
-checkpoint's time is known exactly. To bound disk use (a diffusion checkpoint is ~0.8 GB with its optimizer
-state) at most three diffusion checkpoints are on disk while it trains: the one being written, the newest
-finished one (what ``checkpoints/last`` points at) and the equal-wall-clock candidate; two when it is done.
+Training time is measured from the train log, identically for every run: lerobot-train logs, every ``log_freq``
+steps, the mean update time (``updt_s``) and data time (``data_s``, loading + preprocessing) per step over that
+window; the time at step ``s`` is the sum of ``log_freq * (updt_s + data_s)`` over the windows up to ``s``
+(:class:`TrainingClock`). It counts the optimisation loop only (first-batch start-up included), not process
+start-up, dataset loading or checkpoint writing. Each run keeps one checkpoint, its last.
 
-The summary also counts, per evaluated checkpoint, the episodes that ended with an unstable simulation. The
-output directory is the job's own, with ``graphdiff-main``'s rerun semantics (the data stages are reused,
-training and evaluation rerun, ``--force`` starts over; see :mod:`lerobot_graphdiff.pipelines.job_dirs`).
-
-Caveat: the equal-wall-clock diffusion checkpoint is an intermediate one of a run scheduled for the full step
-count (its cosine learning rate has not decayed yet), which is what a user stopping that run early gets.
+The summary also counts, per evaluated policy, the episodes that ended with an unstable simulation. The output
+directory is the job's own, with ``graphdiff-main``'s rerun semantics (the data stages are reused, training and
+evaluation rerun, ``--force`` starts over; see :mod:`lerobot_graphdiff.pipelines.job_dirs`).
 """
 
 from __future__ import annotations
 
 import json
 import re
-import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -43,6 +36,7 @@ from lerobot_graphdiff.evaluation.latency import checkpoint_chunk_latency_ms
 from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
 from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir
 from lerobot_graphdiff.pipelines.main_job import (
+    EVAL_DISTRIBUTIONS,
     EVAL_SAMPLER,
     JobSize,
     PreparedData,
@@ -53,6 +47,7 @@ from lerobot_graphdiff.pipelines.main_job import (
 )
 
 COMPARE_TASKS = ("Lift", "NutAssemblySquare")
+RANDOMISED_OBJECTS = dict(EVAL_DISTRIBUTIONS)["randomised"]
 DIFFUSION_ARGS = (
     "--policy.type=diffusion",
     "--policy.horizon=16",
@@ -67,7 +62,8 @@ QUICK_DIFFUSION_NET = ("--policy.down_dims=[16,32,64]", "--policy.diffusion_step
 
 _UPDATE_S = re.compile(r"updt_s:([\d.]+)")
 _DATA_S = re.compile(r"data_s:([\d.]+)")
-_CHECKPOINT = re.compile(r"Checkpoint policy after step (\d+)")
+# The diffusion timing run, (steps, log_freq): several windows after the first, start-up-heavy one.
+TIMING, QUICK_TIMING = (60, 10), (4, 1)
 
 
 @dataclass
@@ -75,7 +71,7 @@ class ComparisonRow:
     """One evaluated checkpoint of the comparison table."""
 
     policy: str
-    comparison: str  # "reference", "equal steps" or "equal wall-clock"
+    comparison: str  # "reference", "equal wall-clock", "equal steps" or "<N> steps (as many as fit)"
     train_steps: int
     train_seconds: float
     success_pc: float
@@ -135,71 +131,21 @@ def training_clock(log_text: str, log_freq: int) -> dict[int, float]:
     return clock.seconds
 
 
-def checkpoint_schedule(steps: int, checkpoints: int) -> tuple[int, int]:
-    """``(save_freq, log_freq)`` for about ``checkpoints`` checkpoints over ``steps`` training steps.
-
-    ``log_freq`` divides ``steps`` and ``save_freq`` (every checkpoint's time is then a logged one) and is the
-    largest such divisor up to the checkpoint interval and ``steps // 20`` (the default log interval); it is
-    small only when ``steps`` has no divisor near the interval (a prime step count, say).
-    """
-    interval = max(1, steps // max(1, checkpoints))
-    log_freq = largest_divisor_at_most(steps, min(interval, max(1, steps // 20)))
-    return max(1, round(interval / log_freq)) * log_freq, log_freq
-
-
-def equal_time_step(clock: dict[int, float], checkpoint_steps: list[int], budget_s: float) -> int:
-    """The last checkpoint step whose training time is within ``budget_s`` (the first one if none is)."""
-    within = [s for s in checkpoint_steps if clock[s] <= budget_s]
-    return max(within) if within else min(checkpoint_steps)
+def steps_within(clock: dict[int, float], budget_s: float) -> int:
+    """Training steps that a run timed by ``clock`` (a :class:`TrainingClock` of a short run of the same policy)
+    completes within ``budget_s``: its first logged window as measured (start-up included), every later step at
+    the mean rate of its later windows (at least 1 step)."""
+    steps = sorted(clock)
+    first = steps[0]
+    if budget_s <= clock[first]:
+        return max(1, int(first * budget_s / clock[first]))
+    rate = (clock[steps[-1]] - clock[first]) / (steps[-1] - first) if len(steps) > 1 else clock[first] / first
+    return first + int((budget_s - clock[first]) / rate)
 
 
-def checkpoint_steps(train_dir: Path) -> list[int]:
-    """Steps of the checkpoints saved under ``train_dir/checkpoints`` (``last`` is a link to one of them)."""
-    root = train_dir / "checkpoints"
-    return sorted(int(p.name) for p in root.iterdir() if p.name.isdigit()) if root.is_dir() else []
-
-
-class CheckpointPruner:
-    """``on_line`` hook of a training run logging every ``log_freq`` steps: when a checkpoint starts, delete the
-    finished ones that are neither the equal-wall-clock candidate for ``budget_s`` nor the one
-    ``checkpoints/last`` points at (the newest finished one: what a resume needs while the new one is being
-    written). Call :meth:`prune` with the final step once training has ended, to drop the one before it.
-    """
-
-    def __init__(self, train_dir: Path, log_freq: int, budget_s: float):
-        self.train_dir, self.budget_s = train_dir, budget_s
-        self.clock = TrainingClock(log_freq)
-
-    def __call__(self, line: str) -> None:
-        self.clock.feed(line)
-        match = _CHECKPOINT.search(line)
-        if match:
-            self.prune(int(match[1]))
-
-    def prune(self, newest: int) -> None:
-        """Delete the checkpoints before step ``newest`` that are neither the candidate nor ``last``'s."""
-        clock = self.clock.seconds
-        finished = [s for s in checkpoint_steps(self.train_dir) if s < newest]
-        timed = [s for s in [*finished, newest] if s in clock]
-        keep = {newest, *self._last()}
-        if timed:
-            keep.add(equal_time_step(clock, timed, self.budget_s))
-        for step in finished:
-            if step not in keep:
-                shutil.rmtree(checkpoint_dir(self.train_dir, step), ignore_errors=True)
-
-    def _last(self) -> set[int]:
-        last = self.train_dir / "checkpoints" / "last"
-        target = last.resolve() if last.exists() else None
-        return {int(target.name)} if target is not None and target.name.isdigit() else set()
-
-
-def checkpoint_dir(train_dir: Path, step: int) -> Path:
-    """The folder of the checkpoint saved after ``step`` (lerobot zero-pads the step to >= 6 digits)."""
-    matches = [p for p in (train_dir / "checkpoints").iterdir() if p.name.isdigit() and int(p.name) == step]
-    if not matches:
-        raise FileNotFoundError(f"no checkpoint for step {step} under {train_dir / 'checkpoints'}")
-    return matches[0]
+def warmup_within(steps: int, default: int) -> int:
+    """A run's LR warm-up: the policy's ``default``, at most a tenth of the run's ``steps``."""
+    return min(default, max(1, steps // 10))
 
 
 def _duration(seconds: float) -> str:
@@ -232,83 +178,91 @@ def run_comparison(
     episodes: int,
     seed: int,
     warmup_steps: int | None = None,
-    diffusion_checkpoints: int = 120,
+    diffusion_steps: int | None = None,
 ) -> tuple[list[ComparisonRow], dict]:
-    """The five stages in the job directory ``out``, each printed as it starts: the data, GraphDDPM trained with
-    ``config`` and diffusion (``diffusion_checkpoints`` checkpoints over its run), both for ``steps`` steps, and
-    every compared checkpoint evaluated on ``episodes`` episodes (eval seed ``seed``). ``warmup_steps`` sets both
-    policies' LR warm-up (default: each policy's own). Returns the evaluated rows and the summary written to
-    ``out/compare.json``.
+    """The seven stages in the job directory ``out``, each printed as it starts: the data, GraphDDPM trained with
+    ``config`` for ``steps`` steps, a timing run of diffusion, diffusion for the steps that fit in GraphDDPM's
+    training time, then for ``diffusion_steps`` (default ``steps``; 0: no equal-steps run), and every trained
+    policy evaluated on ``episodes`` episodes (eval seed ``seed``). ``warmup_steps`` sets every run's LR warm-up
+    (default: GraphDDPM's config's, and for diffusion :func:`warmup_within` its run). Returns the evaluated rows
+    and the summary written to ``out/compare.json``.
     """
-    logs = out / "logs"
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    logs, train = out / "logs", out / "train"
     train_config = json.loads(config.read_text())
-    # Both policies train through graphdiff-train (items cached in memory: no loader workers) with GraphDDPM's
-    # training seed.
-    num_workers = 0
-    warmup = [] if warmup_steps is None else [f"--policy.scheduler_warmup_steps={warmup_steps}"]
+    data = prepare_data(task, num_demos, out, num_stages=7)
+    diffusion_args = diffusion_policy_args(data, quick, num_workers=0, seed=train_config["seed"])
+    diffusion_steps = steps if diffusion_steps is None else diffusion_steps
 
-    data = prepare_data(task, num_demos, out, num_stages=5)
+    def warmup(run_steps: int | None) -> list[str]:
+        """The warm-up flag of a diffusion run of ``run_steps`` (None: GraphDDPM's, its config's own)."""
+        if warmup_steps is not None:
+            return [f"--policy.scheduler_warmup_steps={warmup_steps}"]
+        if run_steps is None:
+            return []
+        return [f"--policy.scheduler_warmup_steps={warmup_within(run_steps, DiffusionConfig.scheduler_warmup_steps)}"]
 
-    print(f"[3/5] training GraphDDPM for {steps} steps (log: {logs / 'train_graphddpm.log'})", flush=True)
-    graph_log_freq = largest_divisor_at_most(steps, steps // 20)
-    fresh_stage_dir(out, out / "train")
-    graph_checkpoint = train_policy(
-        data,
-        out / "train" / "graphddpm",
-        logs / "train_graphddpm.log",
-        steps=steps,
-        batch_size=size.batch_size,
-        policy_args=[f"--config_path={config}", *size.policy_overrides, f"--num_workers={num_workers}", *warmup],
-        log_freq=graph_log_freq,
+    def timed_training(name: str, run_steps: int, policy_args: list[str], log_freq: int | None = None):
+        """One training run under ``train/<name>``: its last checkpoint and its :class:`TrainingClock` seconds."""
+        log_freq = log_freq or largest_divisor_at_most(run_steps, max(1, run_steps // 20))
+        log = logs / f"train_{name}.log"
+        checkpoint = train_policy(
+            data,
+            train / name,
+            log,
+            steps=run_steps,
+            batch_size=size.batch_size,
+            policy_args=policy_args,
+            log_freq=log_freq,
+        )
+        return checkpoint, training_clock(log.read_text(), log_freq)
+
+    fresh_stage_dir(out, train)
+    print(f"[3/7] training GraphDDPM for {steps} steps (log: {logs / 'train_graphddpm.log'})", flush=True)
+    graph_checkpoint, graph_clock = timed_training(
+        "graphddpm", steps, [f"--config_path={config}", *size.policy_overrides, *warmup(None)]
     )
-    graph_seconds = training_clock((logs / "train_graphddpm.log").read_text(), graph_log_freq)[steps]
+    graph_seconds = graph_clock[steps]
+    runs = [("GraphDDPM", "reference", steps, graph_checkpoint, graph_seconds, "graphddpm")]
 
-    save_freq, diffusion_log_freq = checkpoint_schedule(steps, diffusion_checkpoints)
-    diffusion_dir, diffusion_log = out / "train" / "diffusion", logs / "train_diffusion.log"
+    timing_steps, timing_log_freq = QUICK_TIMING if quick else TIMING
+    print(f"[4/7] timing diffusion over {timing_steps} steps (log: {logs / 'train_diffusion_timing.log'})", flush=True)
+    _, timing_clock = timed_training(
+        "diffusion_timing",
+        timing_steps,
+        [*diffusion_args, *warmup(timing_steps), "--save_checkpoint=false"],
+        log_freq=timing_log_freq,
+    )
+    same_time_steps = steps_within(timing_clock, graph_seconds)
+
     print(
-        f"[4/5] training diffusion for {steps} steps, a checkpoint every {save_freq}, logged every "
-        f"{diffusion_log_freq} (log: {diffusion_log})",
+        f"[5/7] training diffusion for {same_time_steps} steps, what fits in GraphDDPM's {_duration(graph_seconds)} "
+        f"(log: {logs / 'train_diffusion_equal_time.log'})",
         flush=True,
     )
-    if 10 * diffusion_log_freq < save_freq:
-        print(f"  note: {steps} steps have no divisor near {save_freq}: a rounder --train-steps logs less often")
-    pruner = CheckpointPruner(diffusion_dir, diffusion_log_freq, graph_seconds)
-    diffusion_final = train_policy(
-        data,
-        diffusion_dir,
-        diffusion_log,
-        steps=steps,
-        batch_size=size.batch_size,
-        policy_args=[*diffusion_policy_args(data, quick, num_workers, train_config["seed"]), *warmup],
-        save_freq=save_freq,
-        log_freq=diffusion_log_freq,
-        on_line=pruner,
+    checkpoint, clock = timed_training(
+        "diffusion_equal_time", same_time_steps, [*diffusion_args, *warmup(same_time_steps)]
     )
-    pruner.prune(steps)  # `last` points at the final checkpoint now: the one before it can go
-    diffusion_clock = pruner.clock.seconds
-    same_time_step = equal_time_step(diffusion_clock, checkpoint_steps(diffusion_dir), graph_seconds)
-    if diffusion_clock[same_time_step] > graph_seconds:
-        print(f"  note: diffusion's first checkpoint already took longer than GraphDDPM's {graph_seconds:.0f} s")
+    runs.append(
+        ("Diffusion", "equal wall-clock", same_time_steps, checkpoint, clock[same_time_steps], "diffusion_equal_time")
+    )
 
-    print(f"[5/5] evaluating {episodes} seeded episodes per checkpoint (seed {seed})", flush=True)
-    fresh_stage_dir(out, out / "eval")
-    candidates = [
-        ("GraphDDPM", "reference", steps, graph_seconds, graph_checkpoint, "graphddpm"),
-        ("Diffusion", "equal steps", steps, diffusion_clock[steps], diffusion_final, "diffusion_equal_steps"),
-    ]
-    if same_time_step != steps:
-        candidates.append(
-            (
-                "Diffusion",
-                "equal wall-clock",
-                same_time_step,
-                diffusion_clock[same_time_step],
-                checkpoint_dir(diffusion_dir, same_time_step) / "pretrained_model",
-                "diffusion_equal_time",
-            )
+    if diffusion_steps:
+        label = "equal steps" if diffusion_steps == steps else f"{diffusion_steps} steps (as many as fit)"
+        log = logs / "train_diffusion_equal_steps.log"
+        print(f"[6/7] training diffusion for {diffusion_steps} steps (log: {log})", flush=True)
+        checkpoint, clock = timed_training(
+            "diffusion_equal_steps", diffusion_steps, [*diffusion_args, *warmup(diffusion_steps)]
         )
+        runs.append(("Diffusion", label, diffusion_steps, checkpoint, clock[diffusion_steps], "diffusion_equal_steps"))
+    else:
+        print("[6/7] no equal-steps diffusion run (--diffusion-steps 0)", flush=True)
+
+    print(f"[7/7] evaluating {episodes} seeded episodes per policy (seed {seed}, randomised objects)", flush=True)
+    fresh_stage_dir(out, out / "eval")
     rows, latencies = [], {}
-    for policy, comparison, train_steps, seconds, checkpoint, name in candidates:
+    for policy, comparison, train_steps, checkpoint, seconds, name in runs:
         print(f"  {policy} ({comparison}): log {logs / f'eval_{name}.log'}", flush=True)
         info = evaluate_policy(
             checkpoint,
@@ -319,6 +273,7 @@ def run_comparison(
             batch_size=size.eval_batch_size,
             seed=seed,
             episode_length=size.episode_length,
+            env_args=RANDOMISED_OBJECTS,
         )
         if policy not in latencies:  # the chunk latency depends on the architecture, not the weights
             latencies[policy] = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
@@ -335,8 +290,6 @@ def run_comparison(
                 str(out / "eval" / name),
             )
         )
-    if same_time_step == steps:  # diffusion finished within GraphDDPM's time: its final checkpoint is both
-        rows.append(ComparisonRow(**{**asdict(rows[1]), "comparison": "equal wall-clock"}))
 
     summary = {
         "task": task,
@@ -347,6 +300,8 @@ def run_comparison(
         "eval_episodes": episodes,
         "eval_seed": seed,
         "eval_sampler": EVAL_SAMPLER,
+        "eval_objects": "randomised",
+        "diffusion_timing": {"steps": timing_steps, "seconds": timing_clock[timing_steps]},
         "train_time": "sum over log windows of log_freq * (updt_s + data_s) from the lerobot-train log",
         "dataset": str(data.dataset_root),
         "rows": [asdict(row) for row in rows],

@@ -25,7 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--config", type=Path, default=None, help="GraphDDPM train config (default: configs/graphddpm_<task>.json)"
     )
-    parser.add_argument("--train-steps", type=int, default=None, help="for both policies")
+    parser.add_argument(
+        "--train-steps", type=int, default=None, help="GraphDDPM's (and the equal-steps diffusion run's)"
+    )
     parser.add_argument("--num-demos", type=int, default=None)
     parser.add_argument("--eval-episodes", type=int, default=None)
     parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
@@ -33,10 +35,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--warmup-steps",
         type=int,
         default=None,
-        help="LR warm-up of both policies (default: each policy's own, 500; set it for runs of a few hundred steps)",
+        help="LR warm-up of every run (default: GraphDDPM's config's; diffusion's 500, at most a tenth of its run)",
     )
     parser.add_argument(
-        "--diffusion-checkpoints", type=int, default=120, help="diffusion checkpoints over its run (time resolution)"
+        "--diffusion-steps",
+        type=int,
+        default=None,
+        help="steps of the equal-steps diffusion run (default: --train-steps; fewer where that many do not fit, "
+        "0 for none); the equal-wall-clock run is sized from GraphDDPM's training time",
     )
     parser.add_argument(
         "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
@@ -67,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         episodes=episodes,
         seed=args.seed,
         warmup_steps=args.warmup_steps,
-        diffusion_checkpoints=args.diffusion_checkpoints,
+        diffusion_steps=args.diffusion_steps,
     )
 
     print(f"\n== graphdiff-compare summary: {args.task} ({'quick smoke test' if args.quick else 'full run'}) ==")

@@ -9,13 +9,12 @@ from pathlib import Path
 import pytest
 
 from lerobot_graphdiff.pipelines.compare import (
-    CheckpointPruner,
     ComparisonRow,
-    checkpoint_schedule,
-    checkpoint_steps,
-    equal_time_step,
+    TrainingClock,
     format_table,
+    steps_within,
     training_clock,
+    warmup_within,
 )
 
 # Two metrics lines in lerobot-train 0.6.1's format (log_freq 500); the step field is rounded ("1K").
@@ -33,59 +32,35 @@ def test_training_clock_sums_update_and_data_time_per_window():
     assert clock == pytest.approx({500: 300.0, 1000: 600.0})
 
 
-def test_equal_time_step_is_the_last_checkpoint_within_the_budget():
-    clock = {100: 50.0, 200: 100.0, 300: 150.0}
-    assert equal_time_step(clock, [100, 200, 300], budget_s=120.0) == 200
-    assert equal_time_step(clock, [100, 200, 300], budget_s=100.0) == 200
-    assert equal_time_step(clock, [100, 200, 300], budget_s=1000.0) == 300
-    assert equal_time_step(clock, [100, 200, 300], budget_s=10.0) == 100  # none fits: the first one
+def test_steps_within_extrapolates_the_steady_rate_after_the_first_window():
+    clock = {10: 30.0, 20: 40.0, 30: 50.0}  # start-up in the first window, then 1 s per step
+    assert steps_within(clock, budget_s=50.0) == 30
+    assert steps_within(clock, budget_s=1030.0) == 1010
+    assert steps_within(clock, budget_s=15.0) == 5  # within the first window: its own mean rate
+    assert steps_within(clock, budget_s=0.1) == 1
+    assert steps_within({4: 8.0}, budget_s=20.0) == 10  # one window only: its mean rate
 
 
-@pytest.mark.parametrize(
-    "steps, checkpoints, expected",
-    [
-        (20000, 120, (160, 160)),
-        (20000, 150, (125, 125)),
-        (20000, 10, (2000, 1000)),
-        (5000, 120, (40, 40)),
-        (4, 120, (1, 1)),
-    ],
-)
-def test_checkpoint_schedule_times_every_checkpoint_without_logging_every_step(steps, checkpoints, expected):
-    """gcd(save_freq, steps) gave log_freq 2 for 20000 steps and 120 checkpoints (1 for 150): a log line a step."""
-    save_freq, log_freq = checkpoint_schedule(steps, checkpoints)
-    assert (save_freq, log_freq) == expected
-    assert steps % log_freq == 0 and save_freq % log_freq == 0  # every checkpoint (and the last step) is logged
+def test_a_timed_run_of_the_predicted_steps_fits_the_budget():
+    """The timing run's rate predicts a longer run of the same policy: fed the same per-step times, the run of
+    ``steps_within`` steps ends within the budget."""
+
+    def clock_of(steps: int, log_freq: int) -> dict[int, float]:
+        clock = TrainingClock(log_freq)
+        for window in range(steps // log_freq):
+            clock.feed(f"step:{window} updt_s:{3.0 if window == 0 else 2.0:.3f} data_s:0.100")
+        return clock.seconds
+
+    budget = 1000.0
+    steps = steps_within(clock_of(60, 10), budget)
+    assert steps == 10 + int((budget - 31.0) / 2.1)
+    long_run = clock_of(steps, 1)
+    assert budget - 21.0 < long_run[steps] <= budget  # within one timing window of the budget
 
 
-def _metrics_line(update_s: float) -> str:
-    return f"INFO 2026-12-12 07:50:23 ot_train.py:641 step:1 loss:0.07 updt_s:{update_s:.3f} data_s:0.000"
-
-
-def _finish_checkpoint(train_dir: Path, step: int) -> None:
-    """What lerobot-train does after logging "Checkpoint policy after step N": write it, then point `last` at it."""
-    root = train_dir / "checkpoints"
-    (root / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
-    last = root / "last"
-    if last.is_symlink():
-        last.unlink()
-    last.symlink_to(f"{step:06d}")
-
-
-def test_the_pruner_keeps_what_last_points_at_and_never_rereads_the_log(tmp_path, monkeypatch):
-    pruner = CheckpointPruner(tmp_path, log_freq=1, budget_s=1.5)  # each step takes 1 s: step 1 is the candidate
-    with monkeypatch.context() as patch:
-        patch.setattr(Path, "read_text", lambda *a, **k: pytest.fail("the pruner re-read a file"))
-        for step in (1, 2, 3, 4):
-            pruner(_metrics_line(1.0))
-            pruner(f"INFO 2026-12-12 07:50:23 ot_train.py:687 Checkpoint policy after step {step}")
-            last = tmp_path / "checkpoints" / "last"
-            assert step == 1 or last.resolve().is_dir(), f"`last` points at a deleted checkpoint at step {step}"
-            _finish_checkpoint(tmp_path, step)
-        assert checkpoint_steps(tmp_path) == [1, 3, 4]  # the candidate, the one before the newest, the newest
-        pruner.prune(4)
-    assert checkpoint_steps(tmp_path) == [1, 4]
-    assert pruner.clock.seconds == pytest.approx({1: 1.0, 2: 2.0, 3: 3.0, 4: 4.0})
+@pytest.mark.parametrize("steps, default, expected", [(20000, 500, 500), (940, 500, 94), (4, 500, 1)])
+def test_warmup_is_at_most_a_tenth_of_the_run(steps, default, expected):
+    assert warmup_within(steps, default) == expected
 
 
 def test_the_table_counts_unstable_episodes():
@@ -127,18 +102,21 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
         assert 0.0 <= row["success_pc"] <= 100.0 and row["chunk_latency_ms"] > 0
         assert 0 <= row["unstable_episodes"] <= 2
 
-    # The times are the train logs' own (log_freq 1 here), and the wall-clock pick respects GraphDDPM's time.
-    graph_clock = training_clock((out / "logs" / "train_graphddpm.log").read_text(), log_freq=1)
-    diffusion_clock = training_clock((out / "logs" / "train_diffusion.log").read_text(), log_freq=1)
-    assert graph["train_seconds"] == pytest.approx(graph_clock[4])
-    assert same_steps["train_seconds"] == pytest.approx(diffusion_clock[4])
-    assert same_time["train_seconds"] == pytest.approx(diffusion_clock[same_time["train_steps"]])
-    later = [s for s in diffusion_clock if s > same_time["train_steps"]]
-    assert same_time["train_seconds"] <= graph["train_seconds"] or same_time["train_steps"] == 1
-    assert all(diffusion_clock[s] > graph["train_seconds"] for s in later)
+    # The times are the train logs' own, and the equal-wall-clock run is sized from its own timing run.
+    def seconds(name: str, steps: int) -> float:
+        log = (out / "logs" / f"train_{name}.log").read_text()
+        return training_clock(log, log_freq=1)[steps]
 
-    # Only the equal-wall-clock candidate and the newest diffusion checkpoint are kept on disk.
-    assert set(checkpoint_steps(out / "train" / "diffusion")) == {same_time["train_steps"], 4}
+    assert graph["train_seconds"] == pytest.approx(seconds("graphddpm", 4))
+    assert same_steps["train_seconds"] == pytest.approx(seconds("diffusion_equal_steps", 4))
+    timing = training_clock((out / "logs" / "train_diffusion_timing.log").read_text(), log_freq=1)
+    assert summary["diffusion_timing"] == {"steps": 4, "seconds": pytest.approx(timing[4])}
+    assert same_time["train_steps"] == steps_within(timing, graph["train_seconds"])
+    assert same_time["train_seconds"] == pytest.approx(seconds("diffusion_equal_time", same_time["train_steps"]))
+    # Its own run, its own schedule: one checkpoint at its last step, the LR decayed to the end there.
+    equal_time_config = json.loads(Path(same_time["checkpoint"], "train_config.json").read_text())
+    assert equal_time_config["steps"] == same_time["train_steps"]
+    assert Path(same_time["checkpoint"]).parent.parent.name != Path(same_steps["checkpoint"]).parent.parent.name
 
     # diffusion saw the two state vectors only (not the graph columns), with the environment state normalized.
     config = json.loads(Path(same_steps["checkpoint"], "config.json").read_text())
@@ -147,6 +125,6 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
     assert config["normalization_mapping"]["ENV"] == "MIN_MAX"
     assert (config["horizon"], config["n_action_steps"], config["n_obs_steps"]) == (16, 8, 2)
     # --warmup-steps reached both policies' LR schedules
-    for row in (graph, same_steps):
+    for row in (graph, same_steps, same_time):
         train_config = json.loads(Path(row["checkpoint"], "train_config.json").read_text())
         assert train_config["policy"]["scheduler_warmup_steps"] == 2, row["policy"]
