@@ -58,8 +58,10 @@ class GraphTopology(nn.Module):
         return nodes * self.action_node_mask.view(1, -1, 1)
 
     def nodes_to_actions(self, nodes: Tensor) -> Tensor:
-        """(B, N, H) per-node trajectories -> (B, H, A), averaging nodes that share an entry."""
-        return torch.einsum("bnh,na->bha", nodes, self.node_to_action.to(nodes.dtype))
+        """(B, N, H) per-node trajectories -> (B, H, A), averaging nodes that share an entry; in ``nodes``' dtype,
+        also under autocast (a float32 reverse chain gives float32 actions)."""
+        with torch.autocast(nodes.device.type, enabled=False):
+            return torch.einsum("bnh,na->bha", nodes, self.node_to_action.to(nodes.dtype))
 
 
 class ObservationEncoder(nn.Module):
