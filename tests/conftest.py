@@ -73,3 +73,40 @@ def tiny_graphddpm_flags() -> list[str]:
 def tiny_policy_flags() -> dict[str, list[str]]:
     """policy type -> the CLI flags of its smallest model."""
     return {name: list(flags) for name, flags in TINY_POLICY_FLAGS.items()}
+
+
+def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path) -> None:
+    """What a finished ``graphdiff-main --quick --policy <policy> --output-dir <out>`` run (by the interpreter in
+    ``bin_dir``) must have printed and written."""
+    import json
+    import re
+    import shlex
+
+    from lerobot_graphdiff.pipelines.main_job import COMMAND_MODULES
+
+    summary = stdout.split("== graphdiff-main summary ==")[-1]
+    for objects in ("randomised", "fixed"):
+        rate = re.search(rf"success rate\s+([\d.]+) % over 2 episodes, {objects} objects", summary)
+        assert rate and 0.0 <= float(rate.group(1)) <= 100.0, summary
+        assert re.search(rf"[0-2] of 2 \({objects}\)", summary)
+        assert (out / "eval" / objects / "eval_info.json").is_file()
+        assert list((out / "eval" / objects / "videos").rglob("*.mp4"))
+    assert "--env.hard_reset=true" in (out / "logs" / "eval_randomised.log").read_text().splitlines()[0]
+    assert "hard_reset" not in (out / "logs" / "eval_fixed.log").read_text().splitlines()[0]
+    assert re.search(r"inference latency\s+[\d.]+ ms per action chunk", summary)
+    checkpoint = out / "train" / "checkpoints" / "last" / "pretrained_model"
+    assert (checkpoint / "model.safetensors").is_file()
+    assert json.loads((checkpoint / "config.json").read_text())["type"] == policy
+    # The console names stages and logs, not commands; the logs start with the exact commands.
+    assert "$ " not in stdout and "--dataset.episodes" not in stdout
+    for name, program in (("train.log", "graphdiff-train"), ("eval_randomised.log", "lerobot-eval")):
+        command = (out / "logs" / name).read_text().splitlines()[0]
+        interpreter, *run_module = shlex.split(command[2:])[:3]
+        assert command.startswith("$ ") and run_module == ["-m", COMMAND_MODULES[program]], command
+        assert Path(interpreter).parent == bin_dir, command  # the job's own interpreter
+
+
+@pytest.fixture(scope="session")
+def check_quick_job():
+    """:func:`_check_quick_job`: the checks of a finished ``graphdiff-main --quick`` run."""
+    return _check_quick_job

@@ -2,7 +2,6 @@
 LeRobot's eval videos are still written."""
 
 import json
-import re
 import subprocess
 import sys
 import sysconfig
@@ -44,10 +43,11 @@ def test_lerobot_eval_videos_are_written_and_decoded(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_wheel_installed_elsewhere_runs_the_quick_job_and_the_converter(tmp_path):
+def test_a_wheel_installed_elsewhere_runs_the_quick_job_and_the_converter(tmp_path, check_quick_job):
     """Built from the repository and installed non-editable into a fresh virtual environment (which reuses
     ``.venv``'s dependencies through a path entry, not its editable install), ``graphdiff-main --quick`` and
-    ``graphdiff-convert`` run from another directory and use the configs the wheel installed."""
+    ``graphdiff-convert`` run from another directory and use the configs the wheel installed. The quick job gets
+    every check of the in-repository one (which runs ARGG's)."""
     wheel_dir, fresh, elsewhere = tmp_path / "wheel", tmp_path / "fresh", tmp_path / "elsewhere"
     elsewhere.mkdir()
     _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", wheel_dir, REPO])
@@ -58,13 +58,13 @@ def test_a_wheel_installed_elsewhere_runs_the_quick_job_and_the_converter(tmp_pa
     site_packages = Path(_run([python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"]).strip())
     (site_packages / "reuse_dev_venv.pth").write_text(sysconfig.get_path("purelib") + "\n")
 
-    where = _run([python, "-c", "import lerobot_graphdiff, conversion; print(lerobot_graphdiff.__file__, conversion.__file__)"])
+    imports = "import lerobot_graphdiff, conversion; print(lerobot_graphdiff.__file__, conversion.__file__)"
+    where = _run([python, "-c", imports], cwd=elsewhere)  # not the checkout: python -c imports from the cwd
     assert all(Path(path).is_relative_to(site_packages) for path in where.split()), where
 
     job = elsewhere / "job"
-    out = _run([fresh / "bin" / "graphdiff-main", "--quick", "--output-dir", job], cwd=elsewhere)
-    summary = out.split("== graphdiff-main summary ==")[-1]
-    assert re.search(r"success rate\s+[\d.]+ % over 2 episodes, randomised objects", summary), out[-3000:]
+    out = _run([fresh / "bin" / "graphdiff-main", "--quick", "--policy", "graphddpm", "--output-dir", job], cwd=elsewhere)
+    check_quick_job(out, job, "graphddpm", fresh / "bin")
     train_command = (job / "logs" / "train.log").read_text().splitlines()[0]
     installed_config = fresh / "share" / "lerobot_graphdiff" / "configs" / "graphddpm_lift.json"
     assert f"--config_path={installed_config}" in train_command, train_command

@@ -116,7 +116,8 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
     # Its own run, its own schedule: one checkpoint at its last step, the LR decayed to the end there.
     equal_time_config = json.loads(Path(same_time["checkpoint"], "train_config.json").read_text())
     assert equal_time_config["steps"] == same_time["train_steps"]
-    assert Path(same_time["checkpoint"]).parent.parent.name != Path(same_steps["checkpoint"]).parent.parent.name
+    assert Path(same_time["checkpoint"]).parents[2].name == "diffusion_equal_time"
+    assert Path(same_steps["checkpoint"]).parents[2].name == "diffusion_equal_steps"
 
     # diffusion saw the two state vectors only (not the graph columns), with the environment state normalized.
     config = json.loads(Path(same_steps["checkpoint"], "config.json").read_text())

@@ -149,32 +149,14 @@ def test_a_real_lerobot_eval_counts_the_episodes_that_ended_unstable(tmp_path, l
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("policy", ["graphddpm", "argg"])
-def test_quick_main_job_prints_a_measured_success_rate(tmp_path, policy):
+def test_quick_main_job_prints_a_measured_success_rate(tmp_path, check_quick_job):
+    """ARGG here; GraphDDPM's quick job runs from a wheel install (tests/test_install.py) with the same checks."""
     out = tmp_path / "main"
     proc = subprocess.run(
-        [GRAPHDIFF_MAIN, "--quick", "--policy", policy, "--output-dir", str(out)],
+        [GRAPHDIFF_MAIN, "--quick", "--policy", "argg", "--output-dir", str(out)],
         capture_output=True,
         text=True,
         timeout=900,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    summary = proc.stdout.split("== graphdiff-main summary ==")[-1]
-    for objects in ("randomised", "fixed"):
-        rate = re.search(rf"success rate\s+([\d.]+) % over 2 episodes, {objects} objects", summary)
-        assert rate and 0.0 <= float(rate.group(1)) <= 100.0
-        assert re.search(rf"[0-2] of 2 \({objects}\)", summary)
-        assert (out / "eval" / objects / "eval_info.json").is_file()
-        assert list((out / "eval" / objects / "videos").rglob("*.mp4"))
-    assert "--env.hard_reset=true" in (out / "logs" / "eval_randomised.log").read_text().splitlines()[0]
-    assert "hard_reset" not in (out / "logs" / "eval_fixed.log").read_text().splitlines()[0]
-    assert re.search(r"inference latency\s+[\d.]+ ms per action chunk", summary)
-    checkpoint = out / "train" / "checkpoints" / "last" / "pretrained_model"
-    assert (checkpoint / "model.safetensors").is_file()
-    assert json.loads((checkpoint / "config.json").read_text())["type"] == policy
-    # The console names stages and logs, not commands; the logs start with the exact commands.
-    assert "$ " not in proc.stdout and "--dataset.episodes" not in proc.stdout
-    for name, program in (("train.log", "graphdiff-train"), ("eval_randomised.log", "lerobot-eval")):
-        module = main_job.COMMAND_MODULES[program]
-        command = (out / "logs" / name).read_text().splitlines()[0]
-        assert command.startswith("$ ") and shlex.split(command[2:])[:3] == [sys.executable, "-m", module]
+    check_quick_job(proc.stdout, out, "argg", Path(sys.executable).parent)
