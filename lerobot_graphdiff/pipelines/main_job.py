@@ -163,7 +163,7 @@ def check_config_policy(config: Path, policy: str) -> None:
     try:
         kind = json.loads(config.read_text())["policy"]["type"]
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"--config {config}: not a readable lerobot-train JSON config with a policy.type ({err})")
+        raise ValueError(f"--config {config}: not a readable lerobot-train JSON config with a policy.type ({err})") from err
     if kind != policy:
         raise ValueError(f"--config {config} trains policy type {kind!r}, not --policy {policy}: pass --policy {kind}")
 
