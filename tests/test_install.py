@@ -2,6 +2,7 @@
 LeRobot's eval videos are still written."""
 
 import json
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -50,7 +51,13 @@ def test_a_wheel_installed_elsewhere_runs_the_quick_job_and_the_converter(tmp_pa
     every check of the in-repository one (which runs ARGG's)."""
     wheel_dir, fresh, elsewhere = tmp_path / "wheel", tmp_path / "fresh", tmp_path / "elsewhere"
     elsewhere.mkdir()
-    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", wheel_dir, REPO])
+    # Built from a copy of the tracked files: an in-tree build leaves build/ in the checkout, whose stale modules a
+    # later wheel would pack.
+    source = tmp_path / "source"
+    for name in _run(["git", "ls-files"], cwd=REPO).splitlines():
+        (source / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(REPO / name, source / name)
+    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", wheel_dir, source])
     (wheel,) = wheel_dir.glob("lerobot_policy_graphdiff-*.whl")
     _run([sys.executable, "-m", "venv", "--without-pip", fresh])
     python = fresh / "bin" / "python"

@@ -81,7 +81,7 @@ class ComparisonRow:
     eval_dir: str
 
 
-def diffusion_policy_args(data: PreparedData, quick: bool, num_workers: int, seed: int) -> list[str]:
+def diffusion_policy_args(data: PreparedData, quick: bool, seed: int) -> list[str]:
     """lerobot-train flags for state-only ``diffusion`` on ``data`` (``--quick``: a tiny U-Net).
 
     ``diffusion`` conditions on ``observation.state`` + the ENV feature only, but every other
@@ -97,7 +97,6 @@ def diffusion_policy_args(data: PreparedData, quick: bool, num_workers: int, see
         *DIFFUSION_ARGS,
         *(QUICK_DIFFUSION_NET if quick else FULL_DIFFUSION_NET),
         f"--policy.input_features={json.dumps(inputs)}",
-        f"--num_workers={num_workers}",
         f"--seed={seed}",
     ]
 
@@ -192,7 +191,7 @@ def run_comparison(
     logs, train = out / "logs", out / "train"
     train_config = json.loads(config.read_text())
     data = prepare_data(task, num_demos, out, num_stages=7)
-    diffusion_args = diffusion_policy_args(data, quick, num_workers=0, seed=train_config["seed"])
+    diffusion_args = diffusion_policy_args(data, quick, seed=train_config["seed"])
     diffusion_steps = steps if diffusion_steps is None else diffusion_steps
 
     def warmup(run_steps: int | None) -> list[str]:
