@@ -7,7 +7,8 @@ Node positions (world frame, metres):
 - arm joint k: the centre of mass of the link that joint k moves (``xipos``). Joint anchors coincide pairwise
   on the Panda (joint1 = joint2, joint5 = joint6), link centres do not;
 - finger: the finger body origin, which slides with the finger (the two finger joint anchors coincide);
-- object: the body (or geom) origin, i.e. exactly robosuite's ``<object>_pos`` observation.
+- object: the origin of the body, geom or site its :class:`ObjectNode` names: for a body exactly robosuite's
+  ``<object>_pos`` observation; a site marks the point a gripper takes hold of (the square nut's handle).
 
 The caller must have run ``sim.forward()`` after setting a state, otherwise positions lag one step behind.
 """
@@ -65,7 +66,7 @@ class SceneGraphReader:
         self._finger_bodies = bodies[:, ARM_JOINTS_PER_ROBOT:].ravel()
         self._object_ids = []
         for obj in spec.objects:
-            lookup = model.body_name2id if obj.element == "body" else model.geom_name2id
+            lookup = getattr(model, f"{obj.element}_name2id")
             try:
                 self._object_ids.append((obj.element, lookup(obj.mujoco_name)))
             except ValueError as err:
@@ -90,12 +91,9 @@ class SceneGraphReader:
         data = sim.data
         pos, rot = [], []
         for element, idx in self._object_ids:
-            if element == "body":
-                pos.append(data.xpos[idx])
-                rot.append(data.xmat[idx])
-            else:
-                pos.append(data.geom_xpos[idx])
-                rot.append(data.geom_xmat[idx])
+            prefix = "" if element == "body" else f"{element}_"
+            pos.append(getattr(data, f"{prefix}xpos")[idx])
+            rot.append(getattr(data, f"{prefix}xmat")[idx])
         return np.asarray(pos).reshape(-1, 3), np.asarray(rot).reshape(-1, 3, 3)
 
     def read(self, sim) -> SceneObservation:

@@ -33,7 +33,12 @@ ENV_STATE_DIM_PER_OBJECT = 9
 NODE_FEATURE_NAMES = ("joint_position", "rot6d_0", "rot6d_1", "rot6d_2", "rot6d_3", "rot6d_4", "rot6d_5")
 NODE_FEATURE_DIM = len(NODE_FEATURE_NAMES)
 
-TOPOLOGY_VERSION = 3  # 2: objects also linked to every arm joint (OBJECT_ARM); 3: symmetric objects' yaw folded
+# 2: objects also linked to every arm joint (OBJECT_ARM); 3: symmetric objects' yaw folded; 4: the square nut's
+# node at its handle
+TOPOLOGY_VERSION = 4
+
+
+OBJECT_ELEMENTS = ("body", "geom", "site")
 
 
 class NodeType(enum.IntEnum):
@@ -53,14 +58,23 @@ class EdgeType(enum.IntEnum):
 
 @dataclass(frozen=True)
 class ObjectNode:
-    """An object node: its graph name, where MuJoCo keeps its pose (a body or a geom), and its yaw symmetry:
-    ``yaw_symmetry`` n means the object looks the same after a turn of 360/n deg about its own z-axis, and its
-    orientation features are folded to one yaw in [-180/n, 180/n) deg (see ``fold_yaw_symmetry``)."""
+    """An object node: its graph name, the MuJoCo element whose pose it takes (a body, a geom or a site), and its
+    yaw symmetry: ``yaw_symmetry`` n means the object looks the same after a turn of 360/n deg about its own
+    z-axis, and its orientation features are folded to one yaw in [-180/n, 180/n) deg (see
+    ``fold_yaw_symmetry``)."""
 
     name: str
-    element: str  # "body" or "geom"
+    element: str  # one of OBJECT_ELEMENTS
     mujoco_name: str
     yaw_symmetry: int = 1
+
+    def __post_init__(self):
+        if self.element not in OBJECT_ELEMENTS:
+            raise ValueError(
+                f"ObjectNode {self.name!r}: element must be one of {OBJECT_ELEMENTS}, got {self.element!r}"
+            )
+        if self.yaw_symmetry < 1:
+            raise ValueError(f"ObjectNode {self.name!r}: yaw_symmetry must be >= 1, got {self.yaw_symmetry}")
 
 
 @dataclass(frozen=True)
@@ -218,7 +232,9 @@ _SPECS = {
             "NutAssemblySquare",
             "fit the square nut onto the square peg",
             ("Panda",),
-            (ObjectNode("square_nut", "body", "SquareNut_main"),),
+            # The node sits at the handle, the point the gripper must reach (5.4 cm from the nut's centre); the
+            # handle site has the nut body's orientation. Measured in docs/results.md (Square).
+            (ObjectNode("square_nut", "site", "SquareNut_handle_site"),),
         ),
         TaskGraphSpec(
             "TwoArmTransport",

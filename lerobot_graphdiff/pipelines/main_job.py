@@ -70,33 +70,27 @@ class JobSize:
     """How big each stage is."""
 
     num_demos: int
-    train_steps: int  # GraphDDPM's; other policies' in ``policy_train_steps``
+    train_steps: int | None  # None: the config's own ``steps`` (each shipped config holds its measured length)
     batch_size: int
     eval_episodes: int
     eval_batch_size: int
     episode_length: int | None  # None: the env's default (robomimic's rollout horizon)
     policy_overrides: tuple[str, ...] = ()
-    policy_train_steps: tuple[tuple[str, int], ...] = ()
 
-    def steps_for(self, policy: str) -> int:
-        """Training steps of ``policy`` at this size."""
-        return dict(self.policy_train_steps).get(policy, self.train_steps)
+    def steps_for(self, config: Path) -> int:
+        """Training steps at this size with lerobot-train JSON ``config``."""
+        return self.train_steps or config_train_steps(config)
 
 
-# configs/graphddpm_lift.json (hidden 128) trains at ~0.09-0.11 s per step on 2 cores with cached items. Measured on
-# Lift (these demos, 50 episodes): 76 % after 10000 steps, 90 % after 14000, 98 % after 20000. 20000 steps take
-# ~35 minutes and the whole job ~43: over the 30 minutes a first run should take, but shorter runs do not solve
-# the task.
+# Training lengths live in the configs' ``steps``; docs/results.md has the measurements behind each.
 FULL = JobSize(
     num_demos=200,
-    train_steps=20000,
+    train_steps=None,
     batch_size=64,
     eval_episodes=50,
     eval_batch_size=10,
     episode_length=None,
     policy_overrides=(),
-    # ARGG (configs/argg_lift.json) trains at ~0.13-0.14 s per step here: 8000 steps gave 100 % on Lift in a 27.7-minute job.
-    policy_train_steps=(("argg", 8000),),
 )
 QUICK = JobSize(
     num_demos=4,
@@ -156,6 +150,17 @@ def default_config(policy: str, task: str, config_dir: Path | None = None) -> Pa
         )
     print(f"note: {own} does not exist: {task} trains with the {FALLBACK_TASK} config {fallback}", flush=True)
     return fallback
+
+
+def config_train_steps(config: Path) -> int:
+    """The ``steps`` of lerobot-train JSON ``config``; ValueError naming the file where it has none."""
+    try:
+        steps = json.loads(config.read_text())["steps"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--config {config}: not a readable lerobot-train JSON config with steps ({err})") from err
+    if not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"--config {config}: steps must be a positive integer, got {steps!r}")
+    return steps
 
 
 def check_config_policy(config: Path, policy: str) -> None:
@@ -391,10 +396,11 @@ def largest_divisor_at_most(n: int, limit: int) -> int:
 
 
 def choose_config(config: Path | None, policy: str, task: str) -> Path:
-    """``config`` (default :func:`default_config`) checked to train ``policy`` (:func:`check_config_policy`);
-    FileNotFoundError or ValueError saying what is wrong."""
+    """``config`` (default :func:`default_config`) checked to train ``policy`` (:func:`check_config_policy`) for
+    a number of steps (:func:`config_train_steps`); FileNotFoundError or ValueError saying what is wrong."""
     config = config or default_config(policy, task)
     check_config_policy(config, policy)
+    config_train_steps(config)
     return config
 
 

@@ -26,7 +26,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--config", type=Path, default=None, help="GraphDDPM train config (default: configs/graphddpm_<task>.json)"
     )
     parser.add_argument(
-        "--train-steps", type=int, default=None, help="GraphDDPM's (and the equal-steps diffusion run's)"
+        "--train-steps",
+        type=int,
+        default=None,
+        help="GraphDDPM's (and the equal-steps diffusion run's); default: the config's steps",
     )
     parser.add_argument("--num-demos", type=int, default=None)
     parser.add_argument("--eval-episodes", type=int, default=None)
@@ -55,9 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     size = QUICK if args.quick else FULL
     num_demos = args.num_demos or size.num_demos
-    steps = args.train_steps or size.train_steps
     episodes = args.eval_episodes or size.eval_episodes
     config = resolve_config(parser, args.config, "graphddpm", args.task)
+    steps = args.train_steps or size.steps_for(config)
     out_arg = args.output_dir or Path("outputs/compare") / args.task.lower()
     out = open_output_dir(parser, out_arg, "graphdiff-compare", args.force)
     start = time.perf_counter()

@@ -27,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--config", type=Path, default=None, help="lerobot-train JSON config (default: configs/<policy>_<task>.json)"
     )
-    parser.add_argument("--train-steps", type=int, default=None)
+    parser.add_argument("--train-steps", type=int, default=None, help="default: the config's steps")
     parser.add_argument("--num-demos", type=int, default=None)
     parser.add_argument("--eval-episodes", type=int, default=None)
     parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
@@ -58,9 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     size = main_job.QUICK if args.quick else main_job.FULL
     num_demos = args.num_demos or size.num_demos
-    steps = args.train_steps or size.steps_for(args.policy)
     episodes = args.eval_episodes or size.eval_episodes
     config = resolve_config(parser, args.config, args.policy, args.task)
+    steps = args.train_steps or size.steps_for(config)
     out = open_output_dir(parser, args.output_dir, "graphdiff-main", args.force)
     start = time.perf_counter()
 

@@ -20,6 +20,9 @@ OBJECT_OBS = {
     "trash": "trash",
     "lid_handle": "lid_handle",
 }
+# Where a node sits in its object's frame, against robosuite's ``<object>_pos``: the square nut's node is its
+# handle (robosuite's square-nut.xml: handle_site at x = 0.054 in the nut body).
+NODE_OFFSET_IN_OBJECT = {"square_nut": np.array([0.054, 0.0, 0.0])}
 
 
 @pytest.fixture(scope="module", params=TASKS)
@@ -52,12 +55,13 @@ def test_object_nodes_equal_object_observations(env_and_reader):
     first = 9 * reader.spec.num_robots
     for o, node in enumerate(reader.spec.objects):
         key = OBJECT_OBS[node.name]
-        assert np.allclose(graph.node_positions[first + o], obs[f"{key}_pos"], atol=1e-5)
         # robosuite reports xyzw; converting to wxyz first is what makes these equal
         rotation = quat_wxyz_to_matrix(quat_xyzw_to_wxyz(obs[f"{key}_quat"]))
+        position = obs[f"{key}_pos"] + rotation @ NODE_OFFSET_IN_OBJECT.get(node.name, np.zeros(3))
+        assert np.allclose(graph.node_positions[first + o], position, atol=1e-5)
         expected = matrix_to_rot6d(fold_yaw_symmetry(rotation, node.yaw_symmetry))
         assert np.allclose(graph.node_features[first + o, 1:7], expected, atol=1e-5)
-        assert np.allclose(graph.environment_state[9 * o : 9 * o + 3], obs[f"{key}_pos"], atol=1e-5)
+        assert np.allclose(graph.environment_state[9 * o : 9 * o + 3], position, atol=1e-5)
         assert np.allclose(graph.environment_state[9 * o + 3 : 9 * o + 9], expected, atol=1e-5)
 
 

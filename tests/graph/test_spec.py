@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from lerobot_graphdiff.graph.spec import TASKS, EdgeType, NodeType, get_task_spec
+from lerobot_graphdiff.graph.spec import TASKS, EdgeType, NodeType, ObjectNode, get_task_spec
 
 
 @pytest.mark.parametrize(
@@ -76,3 +76,12 @@ def test_topology_dict_round_trips_through_json():
     topo = json.loads(json.dumps(spec.to_dict()))
     assert topo["node_names"] == list(spec.node_names)
     assert np.array_equal(np.array(topo["edge_index"]), spec.edge_index)
+
+
+@pytest.mark.parametrize(
+    "bad, message", [({"element": "joint"}, "element must be one of"), ({"yaw_symmetry": 0}, "yaw_symmetry")]
+)
+def test_object_node_rejects_what_the_scene_reader_cannot_read(bad, message):
+    kwargs = {"name": "nut", "element": "site", "mujoco_name": "SquareNut_handle_site", **bad}
+    with pytest.raises(ValueError, match=message):
+        ObjectNode(**kwargs)

@@ -14,7 +14,10 @@ import pytest
 from lerobot_graphdiff.pipelines import main_job
 from lerobot_graphdiff.pipelines.job_dirs import open_job_dir, record_path
 from lerobot_graphdiff.pipelines.main_job import (
+    FULL,
+    QUICK,
     PreparedData,
+    choose_config,
     count_unstable_episodes,
     default_config,
     evaluate_policy,
@@ -48,6 +51,21 @@ def test_a_task_without_its_own_config_falls_back_to_the_lift_config_and_says_so
     assert f"NutAssemblySquare trains with the Lift config {lift}" in capsys.readouterr().out
     with pytest.raises(FileNotFoundError, match="pass --config"):
         default_config("argg", "Lift", tmp_path)
+
+
+@pytest.mark.parametrize("config", sorted((Path(main_job.CONFIG_DIR)).glob("*.json")), ids=lambda p: p.name)
+def test_a_full_job_trains_for_the_steps_its_config_holds(config):
+    steps = json.loads(config.read_text())["steps"]
+    assert FULL.steps_for(config) == steps and QUICK.steps_for(config) == QUICK.train_steps != steps
+
+
+@pytest.mark.parametrize("steps", [None, 0, "8000", 1.5])
+def test_a_config_without_a_positive_step_count_is_refused_naming_the_file(tmp_path, steps):
+    config = tmp_path / "bad.json"
+    body = {"policy": {"type": "argg"}} | ({} if steps is None else {"steps": steps})
+    config.write_text(json.dumps(body))
+    with pytest.raises(ValueError, match=f"--config {re.escape(str(config))}: .*steps"):
+        choose_config(config, "argg", "Lift")
 
 
 def test_run_stage_shows_the_output_and_logs_the_exact_command(tmp_path, capsys):
