@@ -37,7 +37,7 @@ quick: setup
 	$(VENV)/bin/graphdiff-main --output-dir outputs/quick --quick
 
 test: setup
-	$(VENV)/bin/python -m pytest -q -ra
+	$(VENV)/bin/python -m pytest -q -ra --durations=15
 
 clean:
 	rm -rf outputs

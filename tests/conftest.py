@@ -75,9 +75,9 @@ def tiny_policy_flags() -> dict[str, list[str]]:
     return {name: list(flags) for name, flags in TINY_POLICY_FLAGS.items()}
 
 
-def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path) -> None:
-    """What a finished ``graphdiff-main --quick --policy <policy> --output-dir <out>`` run (by the interpreter in
-    ``bin_dir``) must have printed and written."""
+def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path, task: str = "Lift") -> None:
+    """What a finished ``graphdiff-main --quick --policy <policy> --task <task> --output-dir <out>`` run (by the
+    interpreter in ``bin_dir``) must have printed and written."""
     import json
     import re
     import shlex
@@ -85,6 +85,7 @@ def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path) -> None
     from lerobot_graphdiff.pipelines.main_job import COMMAND_MODULES
 
     summary = stdout.split("== graphdiff-main summary ==")[-1]
+    assert re.search(rf"task\s+{task} \(quick smoke test\)", summary), summary
     for objects in ("randomised", "fixed"):
         rate = re.search(rf"success rate\s+([\d.]+) % over 2 episodes, {objects} objects", summary)
         assert rate and 0.0 <= float(rate.group(1)) <= 100.0, summary
@@ -97,6 +98,8 @@ def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path) -> None
     checkpoint = out / "train" / "checkpoints" / "last" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file()
     assert json.loads((checkpoint / "config.json").read_text())["type"] == policy
+    for objects in ("randomised", "fixed"):
+        assert f"--env.task={task}" in (out / "logs" / f"eval_{objects}.log").read_text().splitlines()[0]
     # The console names stages and logs, not commands; the logs start with the exact commands.
     assert "$ " not in stdout and "--dataset.episodes" not in stdout
     for name, program in (("train.log", "graphdiff-train"), ("eval_randomised.log", "lerobot-eval")):

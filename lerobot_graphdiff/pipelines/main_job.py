@@ -27,7 +27,7 @@ import shlex
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -161,6 +161,14 @@ def config_train_steps(config: Path) -> int:
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"--config {config}: steps must be a positive integer, got {steps!r}")
     return steps
+
+
+def config_seed(config: Path) -> int | None:
+    """The training seed of lerobot-train JSON ``config``: its ``seed``, else lerobot-train's default."""
+    from lerobot.configs.train import TrainPipelineConfig
+
+    default = next(f.default for f in fields(TrainPipelineConfig) if f.name == "seed")
+    return json.loads(config.read_text()).get("seed", default)
 
 
 def check_config_policy(config: Path, policy: str) -> None:
@@ -425,11 +433,12 @@ def run_main_job(
     steps: int,
     episodes: int,
     seed: int,
+    train_seed: int | None = None,
 ) -> MainJobResult:
     """The four stages in the job directory ``out`` (opened by
     :func:`~lerobot_graphdiff.pipelines.job_dirs.open_job_dir`), each printed as it starts: the data (:func:`prepare_data`), ``policy`` trained with ``config`` for ``steps``
-    steps, evaluated on ``episodes`` episodes of each of :data:`EVAL_DISTRIBUTIONS` (eval seed ``seed``), and its
-    chunk latency."""
+    steps (with training seed ``train_seed``, default the config's), evaluated on ``episodes`` episodes of each of
+    :data:`EVAL_DISTRIBUTIONS` (eval seed ``seed``), and its chunk latency."""
     data = prepare_data(task, num_demos, out)
 
     print(f"[3/4] training {POLICIES[policy]} for {steps} steps (log: {out / 'logs' / 'train.log'})", flush=True)
@@ -439,7 +448,11 @@ def run_main_job(
         out / "logs" / "train.log",
         steps=steps,
         batch_size=size.batch_size,
-        policy_args=[f"--config_path={config}", *size.policy_overrides],
+        policy_args=[
+            f"--config_path={config}",
+            *size.policy_overrides,
+            *([] if train_seed is None else [f"--seed={train_seed}"]),
+        ],
     )
 
     results = {}

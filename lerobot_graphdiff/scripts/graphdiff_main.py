@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--num-demos", type=int, default=None)
     parser.add_argument("--eval-episodes", type=int, default=None)
     parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
+    parser.add_argument("--train-seed", type=int, default=None, help="training seed (default: the config's seed)")
     parser.add_argument(
         "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
     )
@@ -74,12 +75,15 @@ def main(argv: list[str] | None = None) -> int:
         steps=steps,
         episodes=episodes,
         seed=args.seed,
+        train_seed=args.train_seed,
     )
 
     data, results = job.data, job.results
     print("\n== graphdiff-main summary ==")
     print(f"task                 {args.task} ({'quick smoke test' if args.quick else 'full run'})")
     print(f"policy               {main_job.POLICIES[args.policy]} ({config})")
+    train_seed = args.train_seed if args.train_seed is not None else main_job.config_seed(config)
+    print(f"training             {steps} steps, seed {train_seed}")
     gen = data.generation
     print(
         f"demos                {data.demo_file} ({gen.num_demos} demos, expert success {100 * gen.success_rate:.0f} %)"

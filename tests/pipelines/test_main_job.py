@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_graphdiff.graph.spec import TASKS
 from lerobot_graphdiff.pipelines import main_job
 from lerobot_graphdiff.pipelines.job_dirs import open_job_dir, record_path
 from lerobot_graphdiff.pipelines.main_job import (
@@ -167,14 +168,19 @@ def test_a_real_lerobot_eval_counts_the_episodes_that_ended_unstable(tmp_path, l
 
 
 @pytest.mark.slow
-def test_quick_main_job_prints_a_measured_success_rate(tmp_path, check_quick_job):
-    """ARGG here; GraphDDPM's quick job runs from a wheel install (tests/test_install.py) with the same checks."""
+@pytest.mark.parametrize("task", TASKS)
+def test_quick_main_job_prints_a_measured_success_rate(tmp_path, check_quick_job, task):
+    """ARGG on every task; GraphDDPM's quick job runs from a wheel install (tests/test_install.py) with the same
+    checks. The training seed given reaches lerobot-train's config."""
     out = tmp_path / "main"
     proc = subprocess.run(
-        [GRAPHDIFF_MAIN, "--quick", "--policy", "argg", "--output-dir", str(out)],
+        [GRAPHDIFF_MAIN, "--quick", "--policy", "argg", "--task", task, "--train-seed", "7", "--output-dir", str(out)],
         capture_output=True,
         text=True,
         timeout=900,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    check_quick_job(proc.stdout, out, "argg", Path(sys.executable).parent)
+    check_quick_job(proc.stdout, out, "argg", Path(sys.executable).parent, task=task)
+    assert re.search(r"training\s+4 steps, seed 7", proc.stdout)
+    train_config = out / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    assert json.loads(train_config.read_text())["seed"] == 7
