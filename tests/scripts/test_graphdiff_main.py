@@ -40,10 +40,13 @@ def test_main_refuses_a_foreign_output_dir_and_leaves_it_untouched(tmp_path, mon
     assert _snapshot(tmp_path) == before
 
 
+CONFIG_STEPS = 123
+
+
 def _config_of(directory: Path, name: str, policy_type: str) -> Path:
-    """A lerobot-train config file ``directory/name`` of ``policy_type`` (nothing else in it)."""
+    """A lerobot-train config file ``directory/name`` of ``policy_type`` training :data:`CONFIG_STEPS` steps."""
     path = directory / name
-    path.write_text(json.dumps({"policy": {"type": policy_type}}))
+    path.write_text(json.dumps({"policy": {"type": policy_type}, "steps": CONFIG_STEPS}))
     return path
 
 
@@ -64,9 +67,9 @@ def captured_training(tmp_path, monkeypatch):
 
     monkeypatch.setattr(main_job, "train_policy", train_policy)
 
-    def run(*argv: str) -> dict:
+    def run(*argv: str, quick: bool = True) -> dict:
         with pytest.raises(_Stop):
-            graphdiff_main.main(["--quick", "--output-dir", str(tmp_path / "job"), *argv])
+            graphdiff_main.main([*(["--quick"] if quick else []), "--output-dir", str(tmp_path / "job"), *argv])
         return calls[-1]
 
     return configs, run
@@ -86,6 +89,13 @@ def test_policy_and_task_choose_the_config(captured_training, capsys, argv, conf
     kwargs = run(*argv)
     assert f"--config_path={configs / config}" in kwargs["policy_args"]
     assert f"training {name} for 4 steps" in capsys.readouterr().out
+
+
+def test_a_full_job_trains_for_the_configs_steps_unless_told_otherwise(captured_training):
+    _, run = captured_training
+    assert run("--policy", "argg", quick=False)["steps"] == CONFIG_STEPS
+    assert run("--policy", "argg", "--train-steps", "9", quick=False)["steps"] == 9
+    assert run("--policy", "argg")["steps"] == main_job.QUICK.train_steps
 
 
 def test_a_config_of_another_policy_type_is_refused(captured_training, tmp_path, capsys):
