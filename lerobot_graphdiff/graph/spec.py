@@ -33,9 +33,13 @@ ENV_STATE_DIM_PER_OBJECT = 9
 NODE_FEATURE_NAMES = ("joint_position", "rot6d_0", "rot6d_1", "rot6d_2", "rot6d_3", "rot6d_4", "rot6d_5")
 NODE_FEATURE_DIM = len(NODE_FEATURE_NAMES)
 
-# 2: objects also linked to every arm joint (OBJECT_ARM); 3: symmetric objects' yaw folded; 4: the square nut's
-# node at its handle
-TOPOLOGY_VERSION = 4
+# What each topology version changed: a dataset or checkpoint of another version holds other graphs.
+TOPOLOGY_CHANGES = {
+    2: "objects also linked to every arm joint (OBJECT_ARM edges)",
+    3: "the yaw of symmetric objects folded",
+    4: "the square nut's node at its handle",
+}
+TOPOLOGY_VERSION = max(TOPOLOGY_CHANGES)
 
 
 OBJECT_ELEMENTS = ("body", "geom", "site")

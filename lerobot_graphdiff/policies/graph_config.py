@@ -14,6 +14,7 @@ from lerobot.optim import DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION
 
 from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.graph.spec import TOPOLOGY_CHANGES, TOPOLOGY_VERSION
 from lerobot_graphdiff.nn.egnn import MessageGeometry
 from lerobot_graphdiff.training.optim import FusedAdamWConfig
 
@@ -21,7 +22,7 @@ NOISE_SCHEDULERS = ("DDPM", "DDIM")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 PREDICTION_TYPES = ("epsilon", "sample")
 GRAPH_INPUTS = (OBS_NODE_FEATURES, OBS_NODE_POSITIONS)
-TOPOLOGY_KEYS = ("node_names", "edge_index", "edge_types", "edge_type_names", "action_index")
+TOPOLOGY_KEYS = ("version", "node_names", "edge_index", "edge_types", "edge_type_names", "action_index")
 
 
 @dataclass
@@ -180,6 +181,18 @@ class GraphPolicyConfig(PreTrainedConfig):
         missing = [k for k in TOPOLOGY_KEYS if k not in self.graph_topology]
         if missing:
             raise ValueError(f"graph_topology lacks {missing}: it must be a dataset's meta/graph_topology.json")
+        version = self.graph_topology["version"]
+        if version > TOPOLOGY_VERSION:
+            raise ValueError(
+                f"graph_topology is version {version}, newer than this lerobot_graphdiff's graphs (version "
+                f"{TOPOLOGY_VERSION}): upgrade lerobot_graphdiff"
+            )
+        if version < TOPOLOGY_VERSION:
+            since = "; ".join(f"{v}: {TOPOLOGY_CHANGES[v]}" for v in sorted(TOPOLOGY_CHANGES) if v > version)
+            raise ValueError(
+                f"graph_topology is version {version}, but this lerobot_graphdiff builds version {TOPOLOGY_VERSION} "
+                f"graphs (since then: {since}): convert the dataset again with graphdiff-convert and retrain"
+            )
         num_nodes = len(self.graph_topology["node_names"])
         if num_nodes > self.max_node_ids:
             raise ValueError(

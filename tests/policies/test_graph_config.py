@@ -10,6 +10,7 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.sampler import EpisodeAwareSampler
 
 from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_NODE_FEATURES, OBS_NODE_POSITIONS, OBS_STATE
+from lerobot_graphdiff.graph.spec import TOPOLOGY_VERSION, get_task_spec
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
 from lerobot_graphdiff.policies.graph_model import make_noise_scheduler
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
@@ -77,3 +78,13 @@ def test_only_the_graph_columns_are_inputs(config_class, lift_random_dataset, bu
     policy.save_pretrained(tmp_path)
     saved = json.loads((tmp_path / "config.json").read_text())
     assert sorted(saved["input_features"]) == sorted([OBS_NODE_FEATURES, OBS_NODE_POSITIONS])
+
+
+@pytest.mark.parametrize("config_class", [GraphDDPMConfig, ARGGConfig])
+@pytest.mark.parametrize("offset, message", [(-1, "since then: 4: the square nut's node at its handle"), (1, "upgrade")])
+def test_a_topology_of_another_version_is_refused_saying_what_changed(config_class, offset, message):
+    topology = get_task_spec("NutAssemblySquare").to_dict()
+    config_class(graph_topology=topology)  # the current version builds
+    topology["version"] = TOPOLOGY_VERSION + offset
+    with pytest.raises(ValueError, match=f"graph_topology is version {TOPOLOGY_VERSION + offset}.*{message}"):
+        config_class(graph_topology=topology)
