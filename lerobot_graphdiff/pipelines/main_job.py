@@ -152,12 +152,20 @@ def default_config(policy: str, task: str, config_dir: Path | None = None) -> Pa
     return fallback
 
 
+def _config_value(config: Path, *keys: str, what: str):
+    """The value at ``keys`` of lerobot-train JSON ``config``; ValueError naming the file and ``what`` is missing."""
+    try:
+        value = json.loads(config.read_text())
+        for key in keys:
+            value = value[key]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--config {config}: not a readable lerobot-train JSON config with {what} ({err})") from err
+    return value
+
+
 def config_train_steps(config: Path) -> int:
     """The ``steps`` of lerobot-train JSON ``config``; ValueError naming the file where it has none."""
-    try:
-        steps = json.loads(config.read_text())["steps"]
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"--config {config}: not a readable lerobot-train JSON config with steps ({err})") from err
+    steps = _config_value(config, "steps", what="steps")
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"--config {config}: steps must be a positive integer, got {steps!r}")
     return steps
@@ -173,10 +181,7 @@ def config_seed(config: Path) -> int | None:
 
 def check_config_policy(config: Path, policy: str) -> None:
     """ValueError unless ``config`` is a readable lerobot-train JSON config of policy type ``policy``."""
-    try:
-        kind = json.loads(config.read_text())["policy"]["type"]
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"--config {config}: not a readable lerobot-train JSON config with a policy.type ({err})") from err
+    kind = _config_value(config, "policy", "type", what="a policy.type")
     if kind != policy:
         raise ValueError(f"--config {config} trains policy type {kind!r}, not --policy {policy}: pass --policy {kind}")
 
