@@ -44,6 +44,9 @@ class Operator:
     pause_steps: steps the operator waits at the hover point and after closing the gripper.
     close_steps: steps the gripper command is held closed before lifting.
     lift_height: how high the operator lifts the object (m).
+    regrasp_rate: share of episodes in which the operator first closes the gripper on nothing beside the grasp
+        point, opens it and grasps again (experts that support it: Square), so the demos show the way back from
+        a missed grasp, which a policy otherwise never sees.
     """
 
     name: str
@@ -57,6 +60,7 @@ class Operator:
     pause_steps: int = 0
     close_steps: int = 12
     lift_height: float = 0.15
+    regrasp_rate: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,18 @@ class WaypointExpert(ABC):
     def base_rotation(self, robot: int) -> np.ndarray:
         body = self.env.sim.model.body_name2id(self.env.robots[robot].robot_model.root_body)
         return np.array(self.env.sim.data.body_xmat[body]).reshape(3, 3)
+
+    # --- episode randomness (np.random: the generator seeds it per attempt, so a demo file is reproducible) ---
+    def hover_offset(self) -> np.ndarray:
+        """This episode's hover point relative to the grasp point: the operator's approach offset and height,
+        displaced uniformly within the ``hover_jitter`` disk."""
+        op = self.operator
+        angle, radius = np.random.uniform(0.0, 2 * np.pi), op.hover_jitter * np.sqrt(np.random.uniform())
+        return np.array([*op.approach_offset, op.hover_height]) + radius * np.array([np.cos(angle), np.sin(angle), 0.0])
+
+    def draws_regrasp(self) -> bool:
+        """Whether this episode starts with a missed grasp (probability ``regrasp_rate``)."""
+        return bool(np.random.uniform() < self.operator.regrasp_rate)
 
     # --- control --------------------------------------------------------------------------------------------
     def arm_action(self, robot: int, target: ArmTarget, speed_scale: float = 1.0) -> np.ndarray:

@@ -56,11 +56,7 @@ class LiftExpert(WaypointExpert):
         cube_yaw = quat_xyzw_yaw(obs["cube_quat"])
         grasp_yaw = nearest_equivalent(cube_yaw, self.eef_yaw(0) - op.yaw_offset, np.pi / 2) + op.yaw_offset
         lift_z = {}
-        # np.random: the generator seeds it per attempt, so a demo file stays reproducible.
-        angle, radius = np.random.uniform(0.0, 2 * np.pi), op.hover_jitter * np.sqrt(np.random.uniform())
-        hover_offset = np.array([*op.approach_offset, op.hover_height]) + radius * np.array(
-            [np.cos(angle), np.sin(angle), 0.0]
-        )
+        hover_offset = self.hover_offset()
 
         def grasp_point(o):
             return np.asarray(o["cube_pos"]) + np.array([0.0, 0.0, op.grasp_height])

@@ -19,6 +19,10 @@ PEG_TOP_Z = 0.95  # top of peg1 (pegs_arena.xml: centre z 0.85, half height 0.1)
 NUT_HALF_THICKNESS = 0.01
 PREGRASP_HEIGHT = 0.03  # the last stretch to the handle is straight down, whatever the approach direction
 PLACED_NUT_Z = 0.835  # nut centre when resting on the table around the peg (on_peg needs < table + 0.05)
+# A missed grasp (Operator.regrasp_rate) closes the fingers this far above and beside the grasp point: the finger
+# pads (about 2 cm tall around the grip site) then clear the 2 cm thick handle and close on nothing.
+MISS_HEIGHT = 0.03
+MISS_SIDEWAYS = 0.015
 
 # lift_height here is the clearance of the nut's underside above the peg top while carrying.
 PROFICIENT = Operator("proficient", hover_height=0.06, speed=0.6, lift_height=0.04)
@@ -78,13 +82,20 @@ class SquareExpert(WaypointExpert):
         # Fingers close across the handle, i.e. along the nut's local y: gripper yaw = nut yaw (mod 180 deg).
         grasp_yaw = nearest_equivalent(nut_yaw, self.eef_yaw(0) - op.yaw_offset, np.pi) + op.yaw_offset
         carry_z = PEG_TOP_Z + NUT_HALF_THICKNESS + op.lift_height
+        hover_offset = self.hover_offset()
+        regrasp = self.draws_regrasp()
+        miss_angle = np.random.uniform(0.0, 2 * np.pi)
+        miss_offset = np.array([MISS_SIDEWAYS * np.cos(miss_angle), MISS_SIDEWAYS * np.sin(miss_angle), MISS_HEIGHT])
         fixed = {}
 
         def grasp_point():
             return self._handle() + np.array([0.0, 0.0, op.grasp_height])
 
         def hover(o):
-            return [ArmTarget(grasp_point() + np.array([*op.approach_offset, op.hover_height]), grasp_yaw, GRIPPER_OPEN)]
+            return [ArmTarget(grasp_point() + hover_offset, grasp_yaw, GRIPPER_OPEN)]
+
+        def miss(gripper):
+            return lambda o: [ArmTarget(grasp_point() + miss_offset, grasp_yaw, gripper)]
 
         def above_handle(o):
             return [ArmTarget(grasp_point() + np.array([0.0, 0.0, PREGRASP_HEIGHT]), grasp_yaw, GRIPPER_OPEN)]
@@ -115,8 +126,14 @@ class SquareExpert(WaypointExpert):
             fixed.setdefault("retreat", fixed["release"] + np.array([0.0, 0.0, 0.10]))
             return [ArmTarget(fixed["retreat"], self.eef_yaw(0), GRIPPER_OPEN)]
 
+        missed_grasp = [
+            Waypoint("miss_descend", miss(GRIPPER_OPEN), tolerance=0.006, max_steps=80),
+            Waypoint("miss_close", miss(GRIPPER_CLOSED), tolerance=None, hold_steps=op.close_steps),
+            Waypoint("miss_open", miss(GRIPPER_OPEN), tolerance=None, hold_steps=op.close_steps),
+        ]
         return [
             Waypoint("hover", hover, tolerance=0.02, hold_steps=op.pause_steps),
+            *(missed_grasp if regrasp else []),
             Waypoint("above_handle", above_handle, tolerance=0.008),
             Waypoint("descend", descend, tolerance=0.005, max_steps=80),
             Waypoint("close", close, tolerance=None, hold_steps=op.close_steps + op.pause_steps),
