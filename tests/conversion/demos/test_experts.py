@@ -1,12 +1,15 @@
-"""Lift expert: the proficient operator's jittered hover point and its correction on the way down."""
+"""Experts: Lift's jittered hover point and its correction on the way down; Square's missed grasp and regrasp."""
 
 from __future__ import annotations
 
 import numpy as np
 
+import dataclasses
+
 from conversion.demos.experts import operators_for
 from conversion.demos.experts.lift import LiftExpert
-from conversion.demos.generate_demos import observe
+from conversion.demos.experts.square import MISS_HEIGHT, MISS_SIDEWAYS, SquareExpert
+from conversion.demos.generate_demos import _episode_seed, observe, run_episode
 from lerobot_graphdiff.sim.make import OSC_POSE, make_task_env
 
 
@@ -32,5 +35,41 @@ def test_hover_point_jitters_within_its_disk_and_the_descent_targets_the_cube():
         np.random.seed(0)
         again = LiftExpert(env, operator).plan(obs)[0].targets(obs)[0].pos - cube
         np.testing.assert_allclose(again, offsets[0])  # reproducible from the generator's per-attempt seed
+    finally:
+        env.close()
+
+
+def test_a_square_regrasp_closes_on_nothing_above_the_handle_then_grasps_and_places_the_nut():
+    operator = dataclasses.replace(operators_for("NutAssemblySquare", "ph")[0], regrasp_rate=1.0)
+    env = make_task_env("NutAssemblySquare", controller=OSC_POSE)
+    try:
+        env.reset()
+        obs = observe(env)
+        np.random.seed(0)
+        plain = [phase.name for phase in SquareExpert(env, dataclasses.replace(operator, regrasp_rate=0.0)).plan(obs)]
+        np.random.seed(0)
+        expert = SquareExpert(env, operator)
+        phases = expert.plan(obs)
+        names = [phase.name for phase in phases]
+        assert names == [plain[0], "miss_descend", "miss_close", "miss_open", *plain[1:]]
+        handle = expert._handle() + [0.0, 0.0, operator.grasp_height]
+        miss = phases[1].targets(obs)[0].pos - handle
+        np.testing.assert_allclose(miss[2], MISS_HEIGHT)
+        np.testing.assert_allclose(np.linalg.norm(miss[:2]), MISS_SIDEWAYS)
+
+        finger_qpos = env.robots[0]._ref_gripper_joint_pos_indexes["right"]
+        opening = {}
+
+        class Probe(SquareExpert):
+            def policy(self, obs):
+                if self.phase_name == "miss_open" and "at_miss" not in opening:
+                    opening["at_miss"] = np.abs(self.env.sim.data.qpos[finger_qpos]).sum()
+                return super().policy(obs)
+
+        np.random.seed(_episode_seed(0, 0))
+        demo, success = run_episode(env, Probe(env, operator), 1, np.random.default_rng(0), 0.0, SquareExpert.max_steps)
+        # The two finger joints sum to ~0.006 m closed on nothing, ~0.03 m on the 3.2 cm wide handle.
+        assert opening["at_miss"] < 0.01, "the fingers closed on the handle, not on nothing"
+        assert success, "the expert did not place the nut after its missed grasp"
     finally:
         env.close()
