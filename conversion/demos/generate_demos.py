@@ -2,13 +2,18 @@
 
 Each attempt resets the env with its own seed, lets a scripted operator drive it with OSC_POSE delta actions
 and keeps the demo only if ``env._check_success()`` holds at its end. ``--style ph`` uses one proficient
-operator, ``--style mh`` cycles through several distinct ones (recorded as ``ep_meta["operator"]``).
+operator, ``--style mh`` cycles through several distinct ones (recorded as ``ep_meta["operator"]``). Attempts can run
+in several processes (``--workers``) without changing the file.
 """
 
 from __future__ import annotations
 
+import itertools
+import multiprocessing
 import time
-from collections import Counter
+from collections import Counter, deque
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -99,6 +104,68 @@ def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: f
     return demo, False
 
 
+class _AttemptRunner:
+    """Runs attempt ``k`` of a generation: reset with the seed of ``(seed, k)``, roll out operator ``k mod n``.
+
+    The outcome of an attempt depends on nothing but ``k``, so attempts can run in any process and order and a
+    file is the same whatever the number of workers. One runner (with its env) lives in each worker process.
+    """
+
+    def __init__(self, task: str, style: str, seed: int, noise: float):
+        self.env = make_task_env(task, controller=OSC_POSE)
+        self.operators = operators_for(task, style)
+        self.expert_cls = expert_class(task)
+        self.num_robots = get_task_spec(task).num_robots
+        self.seed, self.noise = seed, noise
+
+    def __call__(self, attempt: int) -> DemoRecord | None:
+        """The demo of ``attempt`` if the expert succeeded, else None."""
+        operator = self.operators[attempt % len(self.operators)]
+        np.random.seed(_episode_seed(self.seed, attempt))  # robosuite samples placements from np.random
+        rng = np.random.default_rng([self.seed, attempt, 1])
+        expert = self.expert_cls(self.env, operator)
+        demo, success = run_episode(self.env, expert, self.num_robots, rng, self.noise, self.expert_cls.max_steps)
+        if not success:
+            return None
+        demo.ep_meta["operator"] = operator.name
+        return demo
+
+
+_WORKER_RUNNER: _AttemptRunner | None = None
+
+
+def _start_worker(task: str, style: str, seed: int, noise: float) -> None:
+    global _WORKER_RUNNER
+    _WORKER_RUNNER = _AttemptRunner(task, style, seed, noise)
+
+
+def _run_in_worker(attempt: int) -> DemoRecord | None:
+    return _WORKER_RUNNER(attempt)
+
+
+def _outcomes(task: str, style: str, seed: int, noise: float, workers: int) -> Iterator[DemoRecord | None]:
+    """The outcome of attempts 0, 1, 2, ... in order, run in this process or in ``workers`` processes (each
+    keeping two attempts queued, so none idles while the consumer writes)."""
+    if workers == 1:
+        runner = _AttemptRunner(task, style, seed, noise)
+        try:
+            yield from map(runner, itertools.count())
+        finally:
+            runner.env.close()
+        return
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked MuJoCo or torch state
+    with ProcessPoolExecutor(workers, context, initializer=_start_worker, initargs=(task, style, seed, noise)) as pool:
+        pending = deque(pool.submit(_run_in_worker, k) for k in range(2 * workers))
+        try:
+            for next_attempt in itertools.count(2 * workers):
+                outcome = pending.popleft().result()
+                pending.append(pool.submit(_run_in_worker, next_attempt))
+                yield outcome
+        finally:
+            for future in pending:
+                future.cancel()
+
+
 def generate_demos(
     task: str,
     num_demos: int,
@@ -108,12 +175,15 @@ def generate_demos(
     style: str = "ph",
     max_attempts: int | None = None,
     progress: bool = True,
+    workers: int = 1,
 ) -> GenerationReport:
     """Write ``num_demos`` successful scripted demos of ``task`` to ``output`` (robomimic v1.5 low-dim layout).
 
-    Attempt ``k`` resets the env with a seed derived from ``(seed, k)``, so a run is reproducible. Failed
-    attempts are discarded; after ``max_attempts`` (default ``3 * num_demos + 10``) a RuntimeError is raised and
-    no file is written.
+    Attempt ``k`` resets the env with a seed derived from ``(seed, k)`` and is driven by operator ``k`` modulo the
+    style's operators; the demos are the first ``num_demos`` successful attempts, so a file is reproducible and
+    the same for any number of ``workers`` (processes running attempts side by side). Failed attempts are
+    discarded; after ``max_attempts`` (default ``3 * num_demos + 10``) a RuntimeError is raised and no file is
+    written.
     """
     import robosuite
 
@@ -121,15 +191,15 @@ def generate_demos(
         raise ValueError(f"num_demos must be >= 1, got {num_demos}")
     if noise < 0:
         raise ValueError(f"noise must be >= 0, got {noise}")
-    spec = get_task_spec(task)
-    operators = operators_for(task, style)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    operators_for(task, style)  # an unknown task or style fails here, before any process starts
     max_attempts = max_attempts if max_attempts is not None else 3 * num_demos + 10
-    env = make_task_env(task, controller=OSC_POSE)
     env_args = make_env_args(task, robosuite.__version__, base_env_kwargs(task, OSC_POSE))
-    expert_cls = expert_class(task)
     used = Counter()
     attempts = total_steps = 0
     start = time.perf_counter()
+    outcomes = _outcomes(task, style, seed, noise, workers)
     try:
         with RobomimicWriter(output, env_args) as writer, tqdm(
             total=num_demos, desc=f"{task} demos ({style})", unit="demo", disable=not progress
@@ -140,22 +210,16 @@ def generate_demos(
                         f"{task} expert ({style}) succeeded in only {writer.num_demos} of {attempts} attempts "
                         f"(wanted {num_demos}); raise --max-attempts or lower --noise (now {noise})"
                     )
-                operator = operators[writer.num_demos % len(operators)]
-                np.random.seed(_episode_seed(seed, attempts))  # robosuite samples placements from np.random
-                rng = np.random.default_rng([seed, attempts, 1])
-                demo, success = run_episode(
-                    env, expert_cls(env, operator), spec.num_robots, rng, noise, expert_cls.max_steps
-                )
+                demo = next(outcomes)
                 attempts += 1
-                if success:
-                    demo.ep_meta["operator"] = operator.name
+                if demo is not None:
                     writer.add_demo(demo)
-                    used[operator.name] += 1
+                    used[demo.ep_meta["operator"]] += 1
                     total_steps += len(demo)
                     bar.update(1)
                 bar.set_postfix(success=f"{writer.num_demos}/{attempts}")
     finally:
-        env.close()
+        outcomes.close()
     return GenerationReport(
         task, style, Path(output), num_demos, attempts, total_steps, time.perf_counter() - start, dict(used)
     )

@@ -26,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--noise", type=float, default=0.0, help="std of Gaussian noise on the arm action dims")
     parser.add_argument("--style", choices=STYLES, default="ph", help="ph: one proficient operator, mh: several")
     parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many episodes")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="processes running episodes side by side (the file is the same)"
+    )
     return parser
 
 
@@ -38,7 +41,14 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)  # a killed run cleans up like Ctrl-C: no half-written file
     try:
         report = generate_demos(
-            args.task, args.num_demos, args.output, args.seed, args.noise, args.style, args.max_attempts
+            args.task,
+            args.num_demos,
+            args.output,
+            args.seed,
+            args.noise,
+            args.style,
+            args.max_attempts,
+            workers=args.workers,
         )
     except (RuntimeError, ValueError) as err:
         print(f"graphdiff-demos: error: {err}", file=sys.stderr)

@@ -139,12 +139,13 @@ def test_styles_record_their_operators(demo_files):
     assert len(set(operators("square_mh"))) > 1
 
 
-def test_cli_writes_the_same_file_as_the_library(demo_files, tmp_path):
+def test_cli_with_two_workers_writes_the_same_file_as_the_library_in_one_process(demo_files, tmp_path):
     script = Path(sys.executable).with_name("graphdiff-demos")
     assert script.exists(), f"console script missing: {script} (pip install -e .)"
     output = tmp_path / "cli.hdf5"
+    command = [str(script), "--task", "Lift", "--num-demos", "2", "--output", str(output), "--seed", "0"]
     result = subprocess.run(
-        [str(script), "--task", "Lift", "--num-demos", "2", "--output", str(output), "--seed", "0"],
+        [*command, "--workers", "2"],
         capture_output=True,
         text=True,
         timeout=300,
@@ -155,6 +156,7 @@ def test_cli_writes_the_same_file_as_the_library(demo_files, tmp_path):
         for key in demo_keys(lib):
             np.testing.assert_array_equal(cli["data"][key]["states"][()], lib["data"][key]["states"][()])
             np.testing.assert_array_equal(cli["data"][key]["actions"][()], lib["data"][key]["actions"][()])
+            assert cli["data"][key].attrs["ep_meta"] == lib["data"][key].attrs["ep_meta"]
 
 
 def test_noise_changes_the_arm_actions_only(tmp_path):
@@ -200,3 +202,9 @@ def test_train_valid_split_is_90_10_with_a_valid_demo(count):
     train, valid = split_train_valid(keys)
     assert train + valid == keys
     assert len(valid) == (0 if count == 1 else max(1, round(count / 10)))
+
+
+def test_no_workers_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
+        generate_demos("Lift", 1, tmp_path / "demos.hdf5", workers=0, progress=False)
+    assert list(tmp_path.iterdir()) == []
