@@ -9,7 +9,8 @@ step embedding 256, ENV normalised).
 
 Printed per policy: parameters; training samples/s of the model step alone (pre-loaded, pre-processed
 batches: forward + backward + optimizer + ``update()``), end to end (LeRobot DataLoader + preprocessor +
-step) and end to end with the same windows gathered from in-memory columns (the data-loading ceiling); CPU
+step) and end to end from the items ``graphdiff-train`` holds in memory (``CachedFrameDataset``, with the seconds
+its caching took); CPU
 latency of one action chunk (batch 1, ``predict_action_chunk``, the median of
 :func:`lerobot_graphdiff.evaluation.latency.chunk_latency_ms`) at DDIM-10 and at the policy's default; and every
 policy's ratios to GraphDDPM and to diffusion.
@@ -39,9 +40,10 @@ from lerobot.utils.feature_utils import dataset_to_policy_features
 
 import lerobot_graphdiff  # noqa: F401  (registers the graph policies)
 from lerobot_graphdiff.evaluation.latency import chunk_latency_ms
-from lerobot_graphdiff.graph.features import ACTION, OBS_ENV_STATE, OBS_STATE
+from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
+from lerobot_graphdiff.training.cached_dataset import cache_in_memory
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
@@ -54,44 +56,10 @@ class Result:
     end_to_end_samples_per_s: float
     data_s_per_batch: float
     in_memory_samples_per_s: float
+    cache_s: float
     chunk_ms_ddim10: float
     chunk_ms_default: float
     default_steps: int
-
-
-class InMemoryWindows:
-    """The same (B, ...) windows as LeRobotDataset + delta_timestamps (clamped to the episode, ``*_is_pad``
-    flags), gathered from columns held as tensors: measures how far cheaper data loading lifts the
-    end-to-end rate. Checked against LeRobotDataset items at construction."""
-
-    def __init__(self, dataset: LeRobotDataset, deltas: dict[str, list[int]]):
-        keys = list(deltas)
-        table = dataset.hf_dataset.with_format("torch")
-        self.columns = {k: torch.stack(list(table[k])) if table[k][0].ndim else table[k] for k in keys}
-        self.episode = table["episode_index"]
-        ends = {
-            int(e["episode_index"]): (e["dataset_from_index"], e["dataset_to_index"]) for e in dataset.meta.episodes
-        }
-        self.start = torch.tensor([ends[int(e)][0] for e in self.episode])
-        self.end = torch.tensor([ends[int(e)][1] for e in self.episode])
-        self.deltas = {k: torch.tensor(v) for k, v in deltas.items()}
-        self.keys = keys
-        for i in (0, len(self.episode) // 2, len(self.episode) - 1):
-            item, mine = dataset[i], self.batch(torch.tensor([i]))
-            for k in mine:
-                assert torch.equal(mine[k][0], item[k]), f"in-memory window differs from LeRobotDataset on {k}"
-
-    def batch(self, indices: torch.Tensor) -> dict:
-        out = {}
-        start, end = self.start[indices].unsqueeze(1), self.end[indices].unsqueeze(1)
-        for key in self.keys:
-            if key not in self.deltas:
-                out[key] = self.columns[key][indices]
-                continue
-            query = indices.unsqueeze(1) + self.deltas[key]
-            out[key] = self.columns[key][torch.maximum(start, torch.minimum(end - 1, query))]
-            out[f"{key}_is_pad"] = (query < start) | (query >= end)
-        return out
 
 
 def diffusion_config(meta: LeRobotDatasetMetadata) -> DiffusionConfig:
@@ -169,12 +137,13 @@ def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
         data_s += time.perf_counter() - t0
         step(batch)
     end_to_end = args.steps * args.batch_size / (time.perf_counter() - start)
-    # End to end with windows gathered from in-memory columns instead of LeRobotDataset.__getitem__.
-    deltas = {k: config.observation_delta_indices for k in config.input_features}
-    windows = InMemoryWindows(dataset, {**deltas, ACTION: config.action_delta_indices})
+    # End to end from graphdiff-train's in-memory items instead of LeRobotDataset.__getitem__.
+    cache_start = time.perf_counter()
+    cached = cache_in_memory(dataset)
+    cache_s = time.perf_counter() - cache_start
     start = time.perf_counter()
     for _ in range(args.steps):
-        step(pre(windows.batch(torch.randint(0, len(dataset), (args.batch_size,)))))
+        step(pre(cached.batch(torch.randint(0, len(dataset), (args.batch_size,)))))
     in_memory = args.steps * args.batch_size / (time.perf_counter() - start)
     # Model step alone on pre-loaded batches.
     ready = [pre(next(batches)) for _ in range(min(args.steps, 4))]
@@ -190,7 +159,7 @@ def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
     use_ddim(policy, 10)
     ddim_ms = chunk_latency_ms(policy, single, args.chunks)
     return Result(
-        name, params, model_rate, end_to_end, data_s / args.steps, in_memory, ddim_ms, default_ms, default_steps
+        name, params, model_rate, end_to_end, data_s / args.steps, in_memory, cache_s, ddim_ms, default_ms, default_steps
     )
 
 
@@ -216,12 +185,12 @@ def main():
         f"\nbatch {args.batch_size}, {args.threads} threads, num_workers {args.num_workers}, amp {args.amp}, "
         f"load average {os.getloadavg()[0]:.1f}, dataset {args.dataset_root}"
     )
-    header = f"{'policy':<15} {'params':>10} {'model smp/s':>12} {'e2e smp/s':>10} {'data s/batch':>12} {'in-mem smp/s':>12} {'DDIM-10 ms':>11} {'default ms':>14}"
+    header = f"{'policy':<15} {'params':>10} {'model smp/s':>12} {'e2e smp/s':>10} {'data s/batch':>12} {'in-mem smp/s':>12} {'cache s':>8} {'DDIM-10 ms':>11} {'default ms':>14}"
     print(header)
     for r in results.values():
         print(
             f"{r.name:<15} {r.params / 1e6:>9.2f}M {r.model_samples_per_s:>12.1f} {r.end_to_end_samples_per_s:>10.1f} "
-            f"{r.data_s_per_batch:>12.3f} {r.in_memory_samples_per_s:>12.1f} {r.chunk_ms_ddim10:>11.1f} {r.chunk_ms_default:>8.1f} (K={r.default_steps})"
+            f"{r.data_s_per_batch:>12.3f} {r.in_memory_samples_per_s:>12.1f} {r.cache_s:>8.2f} {r.chunk_ms_ddim10:>11.1f} {r.chunk_ms_default:>8.1f} (K={r.default_steps})"
         )
     for reference in ("graphddpm", "diffusion"):
         if reference not in results:
@@ -235,6 +204,7 @@ def main():
                     f"DDIM-10 latency x{r.chunk_ms_ddim10 / ref.chunk_ms_ddim10:.2f}, "
                     f"default latency x{r.chunk_ms_default / ref.chunk_ms_default:.2f}"
                 )
+
 
 if __name__ == "__main__":
     main()

@@ -201,9 +201,10 @@ def generate_demos(
     start = time.perf_counter()
     outcomes = _outcomes(task, style, seed, noise, workers)
     try:
-        with RobomimicWriter(output, env_args) as writer, tqdm(
-            total=num_demos, desc=f"{task} demos ({style})", unit="demo", disable=not progress
-        ) as bar:
+        with (
+            RobomimicWriter(output, env_args) as writer,
+            tqdm(total=num_demos, desc=f"{task} demos ({style})", unit="demo", disable=not progress) as bar,
+        ):
             while writer.num_demos < num_demos:
                 if attempts >= max_attempts:
                     raise RuntimeError(

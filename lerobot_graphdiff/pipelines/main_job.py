@@ -96,7 +96,7 @@ FULL = JobSize(
     policy_overrides=(),
 )
 QUICK = JobSize(
-    num_demos=4,
+    num_demos=2,  # the fewest with a held-out demo (robomimic's 90/10 split keeps one)
     train_steps=4,
     batch_size=8,
     eval_episodes=2,

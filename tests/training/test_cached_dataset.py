@@ -41,6 +41,16 @@ def test_every_item_equals_the_source_item(source):
                 assert got[key] == value, (i, key)
 
 
+def test_a_dataset_the_column_path_cannot_read_is_cached_item_by_item(source, monkeypatch):
+    from lerobot_graphdiff.training import cached_dataset
+
+    monkeypatch.setattr(cached_dataset, "_items_from_columns", lambda dataset, max_bytes: None)
+    cached = cache_in_memory(source, num_workers=0)
+    assert isinstance(cached, CachedFrameDataset)
+    for i in range(0, len(source), 5):
+        assert torch.equal(cached[i]["action"], source[i]["action"]) and cached[i]["task"] == source[i]["task"]
+
+
 def test_dataset_attributes_are_the_sources(source):
     cached = cache_in_memory(source, num_workers=0)
     assert cached.meta is source.meta

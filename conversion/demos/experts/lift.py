@@ -23,7 +23,9 @@ PROFICIENT = Operator(
 # grasp the cube on the other pair of faces (yaw + 90 deg), hold different heights and pause.
 OPERATORS = (
     PROFICIENT,
-    Operator("left_slow", approach_offset=(0.0, 0.10), hover_height=0.10, speed=0.35, pause_steps=6, grasp_height=0.005),
+    Operator(
+        "left_slow", approach_offset=(0.0, 0.10), hover_height=0.10, speed=0.35, pause_steps=6, grasp_height=0.005
+    ),
     Operator("right_turned", approach_offset=(0.02, -0.10), hover_height=0.08, yaw_offset=np.pi / 2, speed=0.55),
     Operator(
         "front_fast_low",
@@ -81,4 +83,6 @@ class LiftExpert(WaypointExpert):
             Waypoint("close", close, tolerance=None, hold_steps=op.close_steps + op.pause_steps),
             Waypoint("lift", lift, tolerance=0.01),
         ]
+
+
 EXPERT = LiftExpert

@@ -38,8 +38,12 @@ OPERATORS = (
         speed=0.55,
         lift_height=0.05,
     ),
-    Operator("fast_low", approach_offset=(-0.05, -0.05), hover_height=0.05, speed=0.85, close_steps=10, lift_height=0.025),
-    Operator("hesitant_high", approach_offset=(0.0, -0.06), hover_height=0.12, speed=0.45, pause_steps=12, lift_height=0.09),
+    Operator(
+        "fast_low", approach_offset=(-0.05, -0.05), hover_height=0.05, speed=0.85, close_steps=10, lift_height=0.025
+    ),
+    Operator(
+        "hesitant_high", approach_offset=(0.0, -0.06), hover_height=0.12, speed=0.45, pause_steps=12, lift_height=0.09
+    ),
 )
 
 

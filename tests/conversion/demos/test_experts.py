@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 import dataclasses
+
+import numpy as np
 
 from conversion.demos.experts import operators_for
 from conversion.demos.experts.lift import LiftExpert

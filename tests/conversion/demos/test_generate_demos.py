@@ -123,7 +123,9 @@ def test_states_replay_to_recorded_obs_and_end_in_success(demo_files, name):
                 obs = env._get_observations(force_update=True)
                 for obs_key in low_dim_obs_keys(robots):
                     replayed = obs["object-state" if obs_key == "object" else obs_key]
-                    np.testing.assert_allclose(replayed, demo["obs"][obs_key][t], atol=1e-6, err_msg=f"{key} {obs_key} t={t}")
+                    np.testing.assert_allclose(
+                        replayed, demo["obs"][obs_key][t], atol=1e-6, err_msg=f"{key} {obs_key} t={t}"
+                    )
             assert env._check_success(), f"{name} {key}: last state is not a success"
         env.close()
 
