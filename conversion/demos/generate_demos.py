@@ -8,12 +8,10 @@ in several processes (``--workers``) without changing the file.
 
 from __future__ import annotations
 
+import functools
 import itertools
-import multiprocessing
 import time
-from collections import Counter, deque
-from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +20,7 @@ from tqdm import tqdm
 
 from conversion.demos.experts import expert_class, operators_for
 from conversion.demos.robomimic_writer import DemoRecord, RobomimicWriter, make_env_args, robomimic_obs
+from conversion.parallel import ordered_map
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_task_env
 
@@ -130,40 +129,8 @@ class _AttemptRunner:
         demo.ep_meta["operator"] = operator.name
         return demo
 
-
-_WORKER_RUNNER: _AttemptRunner | None = None
-
-
-def _start_worker(task: str, style: str, seed: int, noise: float) -> None:
-    global _WORKER_RUNNER
-    _WORKER_RUNNER = _AttemptRunner(task, style, seed, noise)
-
-
-def _run_in_worker(attempt: int) -> DemoRecord | None:
-    return _WORKER_RUNNER(attempt)
-
-
-def _outcomes(task: str, style: str, seed: int, noise: float, workers: int) -> Iterator[DemoRecord | None]:
-    """The outcome of attempts 0, 1, 2, ... in order, run in this process or in ``workers`` processes (each
-    keeping two attempts queued, so none idles while the consumer writes)."""
-    if workers == 1:
-        runner = _AttemptRunner(task, style, seed, noise)
-        try:
-            yield from map(runner, itertools.count())
-        finally:
-            runner.env.close()
-        return
-    context = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked MuJoCo or torch state
-    with ProcessPoolExecutor(workers, context, initializer=_start_worker, initargs=(task, style, seed, noise)) as pool:
-        pending = deque(pool.submit(_run_in_worker, k) for k in range(2 * workers))
-        try:
-            for next_attempt in itertools.count(2 * workers):
-                outcome = pending.popleft().result()
-                pending.append(pool.submit(_run_in_worker, next_attempt))
-                yield outcome
-        finally:
-            for future in pending:
-                future.cancel()
+    def close(self) -> None:
+        self.env.close()
 
 
 def generate_demos(
@@ -199,7 +166,8 @@ def generate_demos(
     used = Counter()
     attempts = total_steps = 0
     start = time.perf_counter()
-    outcomes = _outcomes(task, style, seed, noise, workers)
+    runner = functools.partial(_AttemptRunner, task, style, seed, noise)
+    outcomes = ordered_map(runner, itertools.count(), workers)
     try:
         with (
             RobomimicWriter(output, env_args) as writer,

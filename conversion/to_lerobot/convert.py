@@ -252,16 +252,20 @@ def convert_robomimic_file(
     skip_bad_demos: bool = False,
     verify: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> ConversionReport:
     """Convert one robomimic file into a LeRobotDataset at ``output`` (one episode per demo).
 
     Raises :class:`RobomimicFormatError` for bad input. With ``skip_bad_demos`` a demo-level problem (missing
     ``states``, NaN, zero length, wrong sizes) is logged and the demo skipped; file-level problems always raise.
     ``meta/stats.json`` covers the episodes :func:`_stats_episodes` picks (the train split, where there is one);
-    ``meta/graphdiff_conversion.json`` lists them under ``stats``.
+    ``meta/graphdiff_conversion.json`` lists them under ``stats``. ``verify`` replays the converted actions
+    open-loop (:func:`conversion.to_lerobot.verify.verify_conversion`) in ``workers`` processes.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     start = time.perf_counter()
     output = Path(output).resolve()
     repo_id = repo_id or f"local/{output.name}"
@@ -321,5 +325,5 @@ def convert_robomimic_file(
         if verify:
             from conversion.to_lerobot.verify import verify_conversion
 
-            report.verify = verify_conversion(root, source, replayer, progress=progress).to_dict()
+            report.verify = verify_conversion(root, source.path, progress=progress, workers=workers).to_dict()
     return report

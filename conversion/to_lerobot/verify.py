@@ -6,6 +6,7 @@ the demo closely enough to succeed at the task, like the original OSC demo did.
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -13,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from conversion.parallel import ordered_map
 from conversion.to_lerobot.replay import StateReplayer
 from conversion.to_lerobot.robomimic_reader import RobomimicFile
 from lerobot_graphdiff.graph.features import ACTION, CONVERSION_INFO_FILE
@@ -75,32 +77,49 @@ def replay_actions(replayer: StateReplayer, demo, actions: np.ndarray) -> tuple[
     return success, np.asarray(qpos)
 
 
-def verify_conversion(
-    root: Path, source: RobomimicFile, replayer: StateReplayer, progress: bool = True
-) -> VerifyReport:
-    """Replay every episode of the dataset at ``root`` (converted from ``source``) and measure it."""
-    info = json.loads((Path(root) / CONVERSION_INFO_FILE).read_text())
-    actions_by_episode = _episode_actions(Path(root))
-    spec = replayer.spec
-    per_episode, errors = [], []
-    for ep in tqdm(info["episodes"], desc="verifying", unit="episode", disable=not progress):
-        demo = source.read_demo(ep["demo"])
-        actions = actions_by_episode[ep["episode_index"]]
-        success, qpos = replay_actions(replayer, demo, actions)
-        demo_q = demo.states[:, 1:][:, replayer.reader.robot_qpos_indices].reshape(
+class _EpisodeVerifier:
+    """Replays episodes of one source file (a worker of :func:`verify_conversion`, one per process)."""
+
+    def __init__(self, source_path: str):
+        self.source = RobomimicFile(source_path)
+        self.replayer = StateReplayer(self.source)
+
+    def __call__(self, episode: tuple[str, np.ndarray]) -> tuple[dict, np.ndarray]:
+        """(demo name, its converted actions) -> (the episode's row of the report, its |q error| per step and joint)."""
+        name, actions = episode
+        demo = self.source.read_demo(name)
+        success, qpos = replay_actions(self.replayer, demo, actions)
+        spec = self.replayer.spec
+        demo_q = demo.states[:, 1:][:, self.replayer.reader.robot_qpos_indices].reshape(
             len(demo.states), spec.num_robots, -1
         )
         demo_q = demo_q[:, :, :ARM_JOINTS_PER_ROBOT].reshape(len(demo.states), -1)
         err = np.abs(qpos[:-1] - demo_q[1:]) if len(qpos) > 1 else np.zeros((1, demo_q.shape[1]))
-        errors.append(err.ravel())
-        per_episode.append(
-            {
-                "demo": ep["demo"],
-                "success": success,
-                "mean_tracking_error": float(err.mean()),
-                "max_tracking_error": float(err.max()),
-            }
-        )
+        row = {
+            "demo": name,
+            "success": success,
+            "mean_tracking_error": float(err.mean()),
+            "max_tracking_error": float(err.max()),
+        }
+        return row, err.ravel()
+
+    def close(self) -> None:
+        self.replayer.env.close()
+        self.source.close()
+
+
+def verify_conversion(root: Path, source_path: str | Path, progress: bool = True, workers: int = 1) -> VerifyReport:
+    """Replay every episode of the dataset at ``root`` (converted from the robomimic file ``source_path``) and
+    measure it, in ``workers`` processes side by side (the report is the same for any number)."""
+    info = json.loads((Path(root) / CONVERSION_INFO_FILE).read_text())
+    actions_by_episode = _episode_actions(Path(root))
+    episodes = [(ep["demo"], actions_by_episode[ep["episode_index"]]) for ep in info["episodes"]]
+    verifier = functools.partial(_EpisodeVerifier, str(source_path))
+    results = ordered_map(verifier, episodes, workers)
+    per_episode, errors = [], []
+    for row, err in tqdm(results, total=len(episodes), desc="verifying", unit="episode", disable=not progress):
+        per_episode.append(row)
+        errors.append(err)
     all_err = np.concatenate(errors)
     return VerifyReport(
         num_episodes=len(per_episode),

@@ -45,9 +45,10 @@ POLICIES = {"graphddpm": "GraphDDPM", "argg": "ARGG"}  # --policy -> the name th
 FALLBACK_TASK = "Lift"  # every policy has a Lift config; other tasks use it until they have their own
 DEMO_SEED = 0
 DEMO_STYLE = "ph"
-# Demo episodes run in one process per core (at most 4): the file is the same for any number of workers.
+# Demo episodes and their open-loop verification run in one process per core (at most 4); the files and reports
+# are the same for any number of workers.
 _CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-DEMO_WORKERS = max(1, min(4, _CORES))
+DATA_WORKERS = max(1, min(4, _CORES))
 # The code each data stage runs: a change in it (or a new version of these libraries) makes a rerun rebuild the
 # stage. The demos come from conversion/demos/ (the scripted experts, with the rotation helpers they import, and
 # the robomimic writer) and the layout's key names; the dataset from all of conversion/.
@@ -228,7 +229,7 @@ def generate_demo_file(task: str, num_demos: int, out: Path) -> tuple[Generation
     target = out / "demos" / f"{task.lower()}_{DEMO_STYLE}.hdf5"
 
     def build(partial: Path) -> dict:
-        report = generate_demos(task, num_demos, partial, seed=DEMO_SEED, style=DEMO_STYLE, workers=DEMO_WORKERS)
+        report = generate_demos(task, num_demos, partial, seed=DEMO_SEED, style=DEMO_STYLE, workers=DATA_WORKERS)
         return {**asdict(report), "output": str(target)}
 
     def decode(result: dict) -> GenerationReport:
@@ -249,7 +250,9 @@ def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData
     repo_id = f"local/{generation.task.lower()}"
 
     def build(partial: Path) -> dict:
-        report = convert_robomimic_file(generation.output, partial, repo_id=repo_id, verify=True)
+        report = convert_robomimic_file(
+            generation.output, partial, repo_id=repo_id, verify=True, workers=DATA_WORKERS
+        )
         return {**asdict(report), "output": str(dataset_root)}
 
     demo_file = Path(generation.output)

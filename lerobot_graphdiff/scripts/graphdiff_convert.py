@@ -14,6 +14,7 @@ from pathlib import Path
 from conversion.to_lerobot.convert import convert_robomimic_file
 from conversion.to_lerobot.robomimic_reader import RobomimicFormatError
 from lerobot_graphdiff.graph.features import CONVERSION_INFO_FILE
+from lerobot_graphdiff.scripts import positive_int
 from lerobot_graphdiff.sim.joint_velocity import JOINT_VELOCITY_LIMIT
 
 
@@ -30,6 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--verify", action="store_true", help="replay the converted actions open-loop and report success"
     )
+    parser.add_argument(
+        "--workers", type=positive_int, default=1, help="processes replaying --verify episodes side by side"
+    )
     return parser
 
 
@@ -45,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
             overwrite=args.overwrite,
             skip_bad_demos=args.skip_bad_demos,
             verify=args.verify,
+            workers=args.workers,
         )
     except (RobomimicFormatError, FileExistsError) as err:
         print(f"graphdiff-convert: error: {err}", file=sys.stderr)

@@ -15,6 +15,7 @@ from pathlib import Path
 from conversion.demos.experts import STYLES
 from conversion.demos.generate_demos import generate_demos
 from lerobot_graphdiff.graph.spec import TASKS
+from lerobot_graphdiff.scripts import positive_int
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--style", choices=STYLES, default="ph", help="ph: one proficient operator, mh: several")
     parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many episodes")
     parser.add_argument(
-        "--workers", type=int, default=1, help="processes running episodes side by side (the file is the same)"
+        "--workers", type=positive_int, default=1, help="processes running episodes side by side (the file is the same)"
     )
     return parser
 

@@ -10,7 +10,7 @@ import torch
 
 import lerobot_graphdiff  # noqa: F401  (registers the env type)
 from conversion.to_lerobot.convert import CONVERSION_INFO_FILE
-from conversion.to_lerobot.replay import StateReplayer, joint_velocity_actions
+from conversion.to_lerobot.replay import joint_velocity_actions
 from conversion.to_lerobot.robomimic_reader import RobomimicFile
 from conversion.to_lerobot.verify import verify_conversion
 from lerobot_graphdiff.envs.configuration_robosuite import RobosuiteEnvConfig
@@ -211,7 +211,7 @@ def test_replaying_converted_actions_succeeds_as_verify(env, dataset, episodes, 
                 if terminated or truncated:
                     break
             successes.append(success)
-        report = verify_conversion(lift_dataset.root, source, StateReplayer(source), progress=False)
+        report = verify_conversion(lift_dataset.root, source.path, progress=False)
     assert sum(successes) == report.num_success == len(episodes)
 
 

@@ -11,6 +11,7 @@ import pytest
 from conversion.to_lerobot.convert import convert_robomimic_file
 from conversion.to_lerobot.replay import StateReplayer
 from conversion.to_lerobot.robomimic_reader import RobomimicFile
+from conversion.to_lerobot.verify import verify_conversion
 from lerobot_graphdiff.graph.features import (
     ACTION,
     CONVERSION_INFO_FILE,
@@ -152,6 +153,14 @@ def test_filter_key_and_verify(tmp_path, lift_demo_file):
     assert report.verify["num_episodes"] == report.num_episodes
     assert report.verify["success_rate"] >= 0.95
     assert report.verify["mean_tracking_error"] < 0.01
+    in_two_processes = verify_conversion(tmp_path / "train", lift_demo_file, progress=False, workers=2)
+    assert in_two_processes.to_dict() == report.verify
+
+
+def test_no_workers_is_refused_before_anything_is_written(tmp_path, lift_demo_file):
+    with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
+        convert_robomimic_file(lift_demo_file, tmp_path / "ds", verify=True, workers=0, progress=False)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_existing_output_needs_overwrite(tmp_path, lift_demo_file):
