@@ -9,7 +9,6 @@ in several processes (``--workers``) without changing the file.
 from __future__ import annotations
 
 import functools
-import itertools
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -167,7 +166,7 @@ def generate_demos(
     attempts = total_steps = 0
     start = time.perf_counter()
     runner = functools.partial(_AttemptRunner, task, style, seed, noise)
-    outcomes = ordered_map(runner, itertools.count(), workers)
+    outcomes = ordered_map(runner, range(max_attempts), workers)
     try:
         with (
             RobomimicWriter(output, env_args) as writer,
