@@ -176,10 +176,17 @@ def main():
     parser.add_argument(
         "--amp", action="store_true", help="bfloat16 autocast for the training step (as --policy.use_amp)"
     )
+    parser.add_argument(
+        "--argg-loss-steps", type=int, default=None, help="also ARGG scoring N random generation steps per batch"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
     results = {name: bench(name, CANDIDATES[name](meta), meta, args) for name in args.policies}
+    if args.argg_loss_steps:
+        name = f"argg-loss{args.argg_loss_steps}"
+        config = shipped_config(ARGGConfig, "argg", loss_steps=args.argg_loss_steps)
+        results[name] = bench(name, config, meta, args)
 
     print(
         f"\nbatch {args.batch_size}, {args.threads} threads, num_workers {args.num_workers}, amp {args.amp}, "

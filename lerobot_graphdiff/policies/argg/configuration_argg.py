@@ -19,7 +19,7 @@ class ARGGConfig(GraphPolicyConfig):
     Step k sees the EGNN encoding of the observation graph (every node, FiLM from its graph embedding), the
     trajectories of the nodes generated before it, and which node it generates; the nodes not generated yet carry
     no trajectory. It is the reverse of an absorbing chain that removes robot nodes from the end-effector inwards.
-    Training is teacher forcing over every step of that chain in one batched pass. The fields shared with the other
+    Training is teacher forcing over every step of that chain (or ``loss_steps`` of them) in one batched pass. The fields shared with the other
     graph policies are documented in :class:`~lerobot_graphdiff.policies.graph_config.GraphPolicyConfig`; the
     denoising schedule there is used by the ``diffusion`` head only.
 
@@ -34,6 +34,10 @@ class ARGGConfig(GraphPolicyConfig):
         generator_hidden_dim: width of the generator (None: ``hidden_dim``); the generator runs once per step on
             every step's graph in training, so it is the main cost of a training step.
         head_hidden_dim, head_layers: width and residual blocks of the diffusion head.
+        loss_steps: how many generation steps each training batch scores, drawn at random per batch without
+            replacement (None: every step). Each step's teacher-forced loss needs only the ground truth, so fewer
+            steps make a training step cheaper without changing what a step learns: the training cost grows
+            with steps x nodes, 18 x 21 on TwoArmTransport against 9 x 10 on Lift.
     """
 
     head: str = "deterministic"
@@ -42,6 +46,7 @@ class ARGGConfig(GraphPolicyConfig):
     generator_hidden_dim: int | None = None
     head_hidden_dim: int = 256
     head_layers: int = 3
+    loss_steps: int | None = None
 
     # The diffusion head samples with a few DDIM steps by default.
     noise_scheduler_type: str = "DDIM"
@@ -52,6 +57,8 @@ class ARGGConfig(GraphPolicyConfig):
         self._check_positive("generator_layers", "head_hidden_dim", "head_layers")
         if self.generator_hidden_dim is not None:
             self._check_positive("generator_hidden_dim")
+        if self.loss_steps is not None:
+            self._check_positive("loss_steps")
         if self.hidden_dim % 2 or self.generator_width % 2:
             raise ValueError(
                 f"ARGGConfig.hidden_dim and generator_hidden_dim must be even (sinusoidal step embedding), got "
@@ -64,7 +71,9 @@ class ARGGConfig(GraphPolicyConfig):
 
     def validate_topology(self) -> None:
         super().validate_topology()
-        self.generation_order()
+        steps = len(self.generation_order())
+        if self.loss_steps is not None and self.loss_steps > steps:
+            raise ValueError(f"ARGGConfig.loss_steps is {self.loss_steps}, but this graph has {steps} generation steps")
 
     def generation_order(self) -> list[int]:
         """Node indices in generation order; a ValueError says what is wrong with ``node_order``."""

@@ -213,8 +213,8 @@ class ARGGPolicy(GraphPolicy):
         return ARGGNetwork(config)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
-        """Teacher-forced loss of every generation step (MSE of the trajectory, or the head's denoising loss);
-        padded and known (inpainted) steps left out, every action entry weighted once."""
+        """Teacher-forced loss of the scored generation steps (:meth:`scored_steps`): MSE of the trajectory, or the
+        head's denoising loss; padded and known (inpainted) steps left out, every action entry weighted once."""
         model = self.model
         actions, is_pad = self.action_window(batch)
         graph = model.topology.graph()
@@ -222,17 +222,24 @@ class ARGGPolicy(GraphPolicy):
         film = model.film(encoding.graph)
         clean = model.topology.actions_to_nodes(actions)  # (B, N, H)
         known = self.known_steps(is_pad)
-        steps = torch.arange(model.num_steps, device=actions.device)
+        steps = self.scored_steps(actions.device)
         readout = model.readouts(clean, known, steps, encoding, film, graph)  # (B, K, R)
-        target = clean[:, model.order]  # (B, K, H)
+        target = clean[:, model.order[steps]]  # (B, K, H)
         if self.config.head == "deterministic":
             prediction = model.head(readout)
         else:
             prediction, target = self._denoising_prediction(readout, target, known)
         weight = ~is_pad if known is None else ~is_pad & ~known  # (B, H)
-        weight = weight.unsqueeze(1) * model.topology.node_weight[model.order].view(1, -1, 1)  # (B, K, H)
+        weight = weight.unsqueeze(1) * model.topology.node_weight[model.order[steps]].view(1, -1, 1)  # (B, K, H)
         weight = weight.to(prediction.dtype)
         return weighted_mse(prediction, target, weight, reduction), {}
+
+    def scored_steps(self, device: torch.device) -> Tensor:
+        """The generation steps a training batch scores: all K, or ``loss_steps`` of them at random, in order."""
+        num_steps = self.model.num_steps
+        if self.config.loss_steps is None or self.config.loss_steps >= num_steps:
+            return torch.arange(num_steps, device=device)
+        return torch.randperm(num_steps)[: self.config.loss_steps].sort().values.to(device)
 
     def _denoising_prediction(self, readout: Tensor, clean: Tensor, known: Tensor | None) -> tuple[Tensor, Tensor]:
         """One random diffusion step per (sample, node): the head's prediction and its target."""

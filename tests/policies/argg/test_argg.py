@@ -60,6 +60,8 @@ def test_factory_finds_the_plugin_policy(tiny):
         ({"node_order": [*get_task_spec("Lift").node_names[:8], "cube"]}, "every action-carrying node exactly once"),
         ({"n_action_steps": 20}, "n_action_steps"),
         ({"noise_scheduler_type": "PNDM"}, "noise_scheduler_type"),
+        ({"loss_steps": 0}, "loss_steps"),
+        ({"loss_steps": 10}, "loss_steps is 10, but this graph has 9 generation steps"),
     ],
 )
 def test_config_validation_errors(overrides, message, tiny_argg_settings):
@@ -95,6 +97,34 @@ def test_loss_trains_and_weighs_each_action_entry_once(tiny):
     assert all(map(math.isfinite, losses)) and last < 0.8 * first, losses
 
 
+def test_a_loss_of_some_steps_is_their_part_of_the_loss_of_every_step(
+    lift_random_dataset, make_tiny_argg, training_batch
+):
+    """The loss of all K steps is the node-weighted mean of the one-step losses, and so is the loss of any subset
+    of them: scoring ``loss_steps`` random steps estimates the same loss. The drawn steps differ between batches."""
+    torch.manual_seed(0)
+    policy, pre, _ = make_tiny_argg(lift_random_dataset, loss_steps=4)
+    batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [0, 15, 30, 50]))
+    policy.eval()
+    model = policy.model
+    weights = model.topology.node_weight[model.order]
+
+    def loss_of(steps):
+        policy.scored_steps = lambda device: torch.tensor(steps)
+        with torch.no_grad():
+            return policy.forward(batch)[0]
+
+    one_step = torch.stack([loss_of([k]) for k in range(model.num_steps)])
+    torch.testing.assert_close(loss_of(list(range(model.num_steps))), (weights * one_step).sum() / weights.sum())
+    subset = [1, 4, 8]
+    torch.testing.assert_close(loss_of(subset), (weights * one_step)[subset].sum() / weights[subset].sum())
+    assert one_step.std() > 0  # distinct per-step losses: scoring the wrong steps would show
+
+    del policy.scored_steps
+    draws = {tuple(policy.scored_steps(torch.device("cpu")).tolist()) for _ in range(20)}
+    assert all(len(d) == 4 and list(d) == sorted(set(d)) for d in draws) and len(draws) > 1
+
+
 def test_teacher_forcing_is_causal(tiny):
     """The readout of step k does not move when the ground truth of node k or any later node changes, and does
     move when an earlier node's changes."""
@@ -117,11 +147,19 @@ def test_teacher_forcing_is_causal(tiny):
             if k:
                 earlier = clean.clone()
                 earlier[:, model.order[k - 1]] += 1.0
-                assert (model.readouts(earlier, None, steps, encoding, film, graph)[:, k] - base[:, k]).abs().max() > 1e-4
+                assert (
+                    model.readouts(earlier, None, steps, encoding, film, graph)[:, k] - base[:, k]
+                ).abs().max() > 1e-4
 
 
-def test_generation_fed_the_ground_truth_reproduces_teacher_forcing(lift_random_dataset, make_tiny_argg, training_batch):
-    policy, pre, _, = make_tiny_argg(lift_random_dataset, head="deterministic")
+def test_generation_fed_the_ground_truth_reproduces_teacher_forcing(
+    lift_random_dataset, make_tiny_argg, training_batch
+):
+    (
+        policy,
+        pre,
+        _,
+    ) = make_tiny_argg(lift_random_dataset, head="deterministic")
     policy.eval()
     batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [0, 15, 50]))
     forced = policy.teacher_forced(batch)  # (B, K, H)
