@@ -24,8 +24,10 @@ PLACED_NUT_Z = 0.835  # nut centre when resting on the table around the peg (on_
 MISS_HEIGHT = 0.03
 MISS_SIDEWAYS = 0.015
 
-# lift_height here is the clearance of the nut's underside above the peg top while carrying.
-PROFICIENT = Operator("proficient", hover_height=0.06, speed=0.6, lift_height=0.04)
+# lift_height here is the clearance of the nut's underside above the peg top while carrying. In 30 % of the ph
+# episodes the first grasp closes on nothing (regrasp_rate): 36 % vs 30 % policy success, within noise
+# (docs/results.md).
+PROFICIENT = Operator("proficient", hover_height=0.06, speed=0.6, lift_height=0.04, regrasp_rate=0.3)
 OPERATORS = (
     PROFICIENT,
     Operator("left_slow", approach_offset=(0.0, 0.08), hover_height=0.10, speed=0.35, pause_steps=6, lift_height=0.06),
