@@ -76,7 +76,8 @@ def why_not_cacheable(dataset: Any) -> str | None:
 
 def cache_in_memory(dataset: Any, max_gb: float | None = None, num_workers: int | None = None) -> Any:
     """``dataset`` as a :class:`CachedFrameDataset`, or ``dataset`` itself (with a logged reason) when its
-    items can't be cached or would need more than ``max_gb`` GiB. Items are computed by a DataLoader with
+    items can't be cached or would need more than ``max_gb`` GiB. Items are computed at once from the Arrow
+    columns (:func:`_items_from_columns`); a dataset laid out otherwise is read item by item by a DataLoader with
     ``num_workers`` processes (default: up to 2) behind a progress bar."""
     reason = why_not_cacheable(dataset)
     if reason is not None:
