@@ -2,9 +2,9 @@
 
 scripted demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``graphdiff-train`` (LeRobot's train loop
 with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite`` twice, with the object sizes
-re-sampled every episode as in the demos (the headline) and with the env's one fixed model, then a summary: success
-rates, episodes that ended with an unstable simulation, inference latency per action chunk, where the dataset,
-checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test suite runs); its
+re-sampled every episode as in the demos (the headline) and with the env's one fixed model (side by side, one core
+each), then a summary: success rates, episodes that ended with an unstable simulation, inference latency per action
+chunk, where the dataset, checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test suite runs); its
 success rate means nothing.
 
 The output directory is the job's own (see :mod:`lerobot_graphdiff.pipelines.job_dirs`): a rerun reuses the demos
@@ -27,6 +27,7 @@ import shlex
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -190,21 +191,31 @@ def check_config_policy(config: Path, policy: str) -> None:
         raise ValueError(f"--config {config} trains policy type {kind!r}, not --policy {policy}: pass --policy {kind}")
 
 
-def run_stage(cmd: list[str], log: Path, on_line: Callable[[str], None] | None = None) -> None:
+def run_stage(
+    cmd: list[str],
+    log: Path,
+    on_line: Callable[[str], None] | None = None,
+    *,
+    label: str = "",
+    env: dict[str, str] | None = None,
+) -> None:
     """Run a stage, teeing its output to a log file; a failure stops the job with the log's tail.
 
     The exact command (shell-quoted) is the log's first line; the console shows only the output lines worth
-    reading. ``on_line`` is called with every output line after it has been written (and flushed) to ``log``.
+    reading, each after ``label`` (which tells apart stages running side by side). ``on_line`` is called with every
+    output line after it has been written (and flushed) to ``log``. ``env`` adds to the inherited environment.
     """
     with open(log, "w") as out:
         out.write(f"$ {shlex.join(cmd)}\n\n")
         out.flush()
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, **(env or {})}
+        )
         assert proc.stdout is not None
         for line in proc.stdout:
             out.write(line)
             if _worth_showing(line):
-                print("  " + line.rstrip()[:200], flush=True)
+                print(f"  {label}{line.rstrip()[:200]}", flush=True)
             if on_line is not None:
                 out.flush()
                 on_line(line)
@@ -250,9 +261,7 @@ def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData
     repo_id = f"local/{generation.task.lower()}"
 
     def build(partial: Path) -> dict:
-        report = convert_robomimic_file(
-            generation.output, partial, repo_id=repo_id, verify=True, workers=DATA_WORKERS
-        )
+        report = convert_robomimic_file(generation.output, partial, repo_id=repo_id, verify=True, workers=DATA_WORKERS)
         return {**asdict(report), "output": str(dataset_root)}
 
     demo_file = Path(generation.output)
@@ -355,6 +364,9 @@ def train_policy(
 # The object distributions the job evaluates on, headline first: "randomised" re-samples the object sizes at every
 # reset (--env.hard_reset=true), as the demos were recorded; "fixed" keeps the env's one model (MODEL_SEED).
 EVAL_DISTRIBUTIONS = (("randomised", ("--env.hard_reset=true",)), ("fixed", ()))
+# They run side by side, one core and one policy thread each (a lerobot-eval process steps its simulations on one
+# core): on two cores both take the time of one.
+EVAL_WORKERS = max(1, min(len(EVAL_DISTRIBUTIONS), _CORES))
 
 
 def evaluate_policy(
@@ -368,11 +380,14 @@ def evaluate_policy(
     seed: int,
     episode_length: int | None = None,
     env_args: Sequence[str] = (),
+    label: str = "",
+    threads: int | None = None,
 ) -> dict:
     """``lerobot-eval`` of ``checkpoint`` in the robosuite env with :data:`EVAL_SAMPLER`; returns
     ``eval_info.json``'s ``overall`` entry (``pc_success``, ``eval_s``, ...) plus ``unstable_episodes``, the
     episodes that ended with an unstable simulation (:func:`count_unstable_episodes`). Videos go to
-    ``eval_dir/videos``.
+    ``eval_dir/videos``. ``label`` prefixes its console lines; ``threads`` caps the policy's CPU threads
+    (``OMP_NUM_THREADS``) for evaluations run side by side.
 
     The eval batch is the largest divisor of ``episodes`` up to ``batch_size``: lerobot-eval then runs exactly
     ``episodes`` episodes (no padded last batch whose extra episodes it drops), so every unstable line in the
@@ -394,7 +409,7 @@ def evaluate_policy(
     if episode_length:
         cmd.append(f"--env.episode_length={episode_length}")
     cmd.extend(env_args)
-    run_stage(cmd, log)
+    run_stage(cmd, log, label=label, env=None if threads is None else {"OMP_NUM_THREADS": str(threads)})
     overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
     return {**overall, "unstable_episodes": count_unstable_episodes(log.read_text())}
 
@@ -466,21 +481,26 @@ def run_main_job(
         ],
     )
 
-    results = {}
-    for name, env_args in EVAL_DISTRIBUTIONS:
-        log = out / "logs" / f"eval_{name}.log"
-        print(f"[4/4] evaluating {episodes} episodes, {name} objects (log: {log})", flush=True)
-        eval_dir = fresh_stage_dir(out, out / "eval" / name)
-        results[name] = evaluate_policy(
-            checkpoint,
-            task,
-            eval_dir,
-            log,
-            episodes=episodes,
-            batch_size=size.eval_batch_size,
-            seed=seed,
-            episode_length=size.episode_length,
-            env_args=env_args,
-        )
+    side_by_side = EVAL_WORKERS > 1
+    evaluations = {}
+    with ThreadPoolExecutor(max_workers=EVAL_WORKERS) as pool:
+        for name, env_args in EVAL_DISTRIBUTIONS:
+            log = out / "logs" / f"eval_{name}.log"
+            print(f"[4/4] evaluating {episodes} episodes, {name} objects (log: {log})", flush=True)
+            evaluations[name] = pool.submit(
+                evaluate_policy,
+                checkpoint,
+                task,
+                fresh_stage_dir(out, out / "eval" / name),
+                log,
+                episodes=episodes,
+                batch_size=size.eval_batch_size,
+                seed=seed,
+                episode_length=size.episode_length,
+                env_args=env_args,
+                label=f"[{name}] " if side_by_side else "",
+                threads=1 if side_by_side else None,
+            )
+    results = {name: future.result() for name, future in evaluations.items()}
     latency = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
     return MainJobResult(data, checkpoint, results, latency)

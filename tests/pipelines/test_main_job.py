@@ -85,6 +85,13 @@ def test_run_stage_shows_the_output_and_logs_the_exact_command(tmp_path, capsys)
         run_stage([sys.executable, "-c", "raise SystemExit(3)"], log)
 
 
+def test_run_stage_labels_its_console_lines_and_adds_to_the_environment(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("GRAPHDIFF_TEST_KEPT", "kept")
+    code = "import os; print('step:1', os.environ['GRAPHDIFF_TEST_KEPT'], os.environ['OMP_NUM_THREADS'])"
+    run_stage([sys.executable, "-c", code], tmp_path / "stage.log", label="[fixed] ", env={"OMP_NUM_THREADS": "1"})
+    assert "  [fixed] step:1 kept 1" in capsys.readouterr().out.splitlines()
+
+
 # What RobosuiteGraphEnv logs through lerobot-eval's logging set-up when an episode goes unstable.
 UNSTABLE_LOG = (
     "INFO 2026-12-12 07:50:23 ot_eval.py:760 Making policy.\n"
