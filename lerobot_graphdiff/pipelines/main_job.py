@@ -4,8 +4,8 @@ scripted demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``graphdi
 with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite`` twice, with the object sizes
 re-sampled every episode as in the demos (the headline) and with the env's one fixed model (side by side, one core
 each), then a summary: success rates, episodes that ended with an unstable simulation, inference latency per action
-chunk, where the dataset, checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test suite runs); its
-success rate means nothing.
+chunk, where the dataset, checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test
+suite runs); its success rate means nothing.
 
 The output directory is the job's own (see :mod:`lerobot_graphdiff.pipelines.job_dirs`): a rerun reuses the demos
 and the dataset when their inputs did not change and always retrains and re-evaluates; ``--force`` starts over.
