@@ -10,9 +10,11 @@ Rerun semantics:
   only after the stage finished, names the same inputs; otherwise it is built again;
 - a stage builds into a hidden temporary name and is renamed into place when it finished; its record is written
   last, so an interrupted stage leaves no record and the next run builds it again;
+- a resumable stage (training) records its inputs when it starts and again when it finished
+  (:func:`start_record`, :func:`finish_record`); a rerun with the same inputs reuses it if it finished and resumes
+  it if it did not (:func:`recorded_progress`);
 - ``--force`` empties the job's own directory (the marker is checked first) and starts over;
-- stages without a record (training, evaluation) start from an empty folder on every run
-  (:func:`fresh_stage_dir`).
+- stages without a record (evaluation) start from an empty folder on every run (:func:`fresh_stage_dir`).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from collections.abc import Callable, Iterable
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 MARKER = ".graphdiff-job.json"
 RECORDS = "stages"  # completion records: <job dir>/stages/<stage>.json
@@ -131,6 +133,28 @@ def reuse_or_build(
 def record_path(out: Path, name: str) -> Path:
     """Where stage ``name``'s completion record lives."""
     return out / RECORDS / f"{name}.json"
+
+
+def start_record(out: Path, name: str, inputs: dict) -> None:
+    """Record that resumable stage ``name`` started with ``inputs`` (replacing any earlier record)."""
+    _write_json(record_path(out, name), {"stage": name, "inputs": inputs, "started": _now()})
+
+
+def finish_record(out: Path, name: str, inputs: dict, result: dict) -> None:
+    """Record that resumable stage ``name`` finished with ``inputs``, and its JSON-serialisable ``result``."""
+    _write_json(record_path(out, name), {"stage": name, "inputs": inputs, "result": result, "finished": _now()})
+
+
+def recorded_progress(out: Path, name: str, inputs: dict) -> Literal["finished", "started"] | None:
+    """How far the recorded run of resumable stage ``name`` with the same ``inputs`` (JSON-equal) got; None where
+    there is no readable record or it names other inputs."""
+    try:
+        saved = json.loads(record_path(out, name).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(saved, dict) or saved.get("inputs") != _as_json(inputs):
+        return None
+    return "finished" if "finished" in saved else "started"
 
 
 def _reusable(record: Path, target: Path, inputs: dict, decode: Callable[[dict], T]) -> T | None:

@@ -7,8 +7,9 @@ each), then a summary: success rates, episodes that ended with an unstable simul
 chunk, where the dataset, checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test
 suite runs); its success rate means nothing.
 
-The output directory is the job's own (see :mod:`lerobot_graphdiff.pipelines.job_dirs`): a rerun reuses the demos
-and the dataset when their inputs did not change and always retrains and re-evaluates; ``--force`` starts over.
+The output directory is the job's own (see :mod:`lerobot_graphdiff.pipelines.job_dirs`): a rerun reuses the demos,
+the dataset and a finished training when their inputs did not change, resumes a stopped training from its last
+checkpoint (it keeps one, saved every tenth of the run) and always re-evaluates; ``--force`` starts over.
 The console shows each stage, its log and the summary; the exact commands are at the top of the stage logs.
 
 The stages are functions (:func:`prepare_data`, :func:`train_policy`, :func:`evaluate_policy`, and
@@ -26,6 +27,7 @@ import re
 import shlex
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields
@@ -33,7 +35,21 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from lerobot_graphdiff.evaluation.latency import checkpoint_chunk_latency_ms
-from lerobot_graphdiff.pipelines.job_dirs import code_fingerprint, fresh_stage_dir, reuse_or_build
+from lerobot_graphdiff.pipelines.checkpoints import (
+    SAVING_LINE,
+    checkpoint_step,
+    drop_unfinished_checkpoints,
+    last_checkpoint,
+    prune_older_checkpoints,
+)
+from lerobot_graphdiff.pipelines.job_dirs import (
+    code_fingerprint,
+    finish_record,
+    fresh_stage_dir,
+    recorded_progress,
+    reuse_or_build,
+    start_record,
+)
 from lerobot_graphdiff.resources import SOURCE_ROOT, config_dir
 
 if TYPE_CHECKING:
@@ -61,6 +77,16 @@ DEMO_CODE = (
 )
 DATASET_CODE = ("conversion", "lerobot_graphdiff/graph", "lerobot_graphdiff/sim")
 DATA_LIBRARIES = ("lerobot", "robosuite", "mujoco")
+# The code (and libraries) a training run depends on: a change makes a rerun train again instead of resuming.
+TRAIN_CODE = (
+    "lerobot_graphdiff/graph",
+    "lerobot_graphdiff/nn",
+    "lerobot_graphdiff/policies",
+    "lerobot_graphdiff/training",
+)
+TRAIN_LIBRARIES = ("lerobot", "torch", "diffusers")
+# The job's training saves this many checkpoints, keeping only the newest: a stopped job loses at most a tenth.
+CHECKPOINTS_PER_RUN = 10
 
 # What RobosuiteGraphEnv logs (once: the episode then ends and its env is frozen) when a simulation goes unstable.
 UNSTABLE_LINE = re.compile(r"simulation unstable at step \d+")
@@ -198,14 +224,16 @@ def run_stage(
     *,
     label: str = "",
     env: dict[str, str] | None = None,
+    append: bool = False,
 ) -> None:
     """Run a stage, teeing its output to a log file; a failure stops the job with the log's tail.
 
-    The exact command (shell-quoted) is the log's first line; the console shows only the output lines worth
-    reading, each after ``label`` (which tells apart stages running side by side). ``on_line`` is called with every
-    output line after it has been written (and flushed) to ``log``. ``env`` adds to the inherited environment.
+    The exact command (shell-quoted) is the log's first line (with ``append``, the first line after the earlier
+    content); the console shows only the output lines worth reading, each after ``label`` (which tells apart
+    stages running side by side). ``on_line`` is called with every output line after it has been written (and
+    flushed) to ``log``. ``env`` adds to the inherited environment.
     """
-    with open(log, "w") as out:
+    with open(log, "a" if append else "w") as out:
         out.write(f"$ {shlex.join(cmd)}\n\n")
         out.flush()
         proc = subprocess.Popen(
@@ -361,6 +389,74 @@ def train_policy(
     return train_dir / "checkpoints" / "last" / "pretrained_model"
 
 
+def train_stage(
+    data: PreparedData,
+    out: Path,
+    config: Path,
+    *,
+    steps: int,
+    batch_size: int,
+    policy_args: Sequence[str] = (),
+) -> tuple[Path, str]:
+    """The job's training in ``out/train`` (log ``out/logs/train.log``): :func:`train_policy` with lerobot-train
+    JSON ``config`` and ``policy_args`` (flags after it), saving :data:`CHECKPOINTS_PER_RUN` checkpoints of which
+    only the newest is kept. Returns the final checkpoint's ``pretrained_model`` and how it was made:
+
+    - ``"reused"``: an earlier run of the job with the same inputs (dataset, train episodes, config content, flags,
+      steps, batch size, training code and libraries) finished it;
+    - ``"resumed from step N"``: such a run stopped after its step-N checkpoint, and ``graphdiff-train --resume``
+      went on from there (exactly as if it had not stopped, see :mod:`lerobot_graphdiff.training.train`),
+      appending to the log;
+    - ``"trained"``: from scratch, in an emptied ``out/train``.
+    """
+    train_dir, log = out / "train", out / "logs" / "train.log"
+    inputs = {
+        "demos_sha256": file_sha256(data.demo_file),
+        "dataset_code": data_code(DATASET_CODE),
+        "train_episodes": data.train_episodes,
+        "config": json.loads(config.read_text()),
+        "policy_args": list(policy_args),
+        "steps": steps,
+        "batch_size": batch_size,
+        "code": code_fingerprint([SOURCE_ROOT / path for path in TRAIN_CODE], TRAIN_LIBRARIES),
+    }
+    progress, last = recorded_progress(out, "train", inputs), last_checkpoint(train_dir)
+    final = train_dir / "checkpoints" / "last" / "pretrained_model"
+    if progress == "finished" and last is not None and checkpoint_step(last) == steps:
+        print(f"  reused {final} (an earlier run of the job trained it with the same inputs)", flush=True)
+        return final, "reused"
+
+    def prune(line: str) -> None:
+        if SAVING_LINE in line:  # the previous checkpoint is complete and `last` names it
+            prune_older_checkpoints(train_dir)
+
+    if progress == "started" and last is not None:
+        drop_unfinished_checkpoints(train_dir)
+        print(
+            f"  resuming at step {checkpoint_step(last)}: an earlier run with the same inputs stopped there", flush=True
+        )
+        resume = [f"--config_path={last / 'pretrained_model' / 'train_config.json'}", "--resume=true"]
+        run_stage([*cli("graphdiff-train"), *resume], log, on_line=prune, append=True)
+        how = f"resumed from step {checkpoint_step(last)}"
+    else:
+        fresh_stage_dir(out, train_dir)
+        start_record(out, "train", inputs)
+        train_policy(
+            data,
+            train_dir,
+            log,
+            steps=steps,
+            batch_size=batch_size,
+            policy_args=[f"--config_path={config}", *policy_args],
+            save_freq=max(1, steps // CHECKPOINTS_PER_RUN),
+            on_line=prune,
+        )
+        how = "trained"
+    prune_older_checkpoints(train_dir)
+    finish_record(out, "train", inputs, {"checkpoint": str(final), "how": how})
+    return final, how
+
+
 # The object distributions the job evaluates on, headline first: "randomised" re-samples the object sizes at every
 # reset (--env.hard_reset=true), as the demos were recorded; "fixed" keeps the env's one model (MODEL_SEED).
 EVAL_DISTRIBUTIONS = (("randomised", ("--env.hard_reset=true",)), ("fixed", ()))
@@ -444,7 +540,9 @@ class MainJobResult:
 
     data: PreparedData
     checkpoint: Path
+    training: str  # how train_stage made the checkpoint: "trained", "resumed from step N" or "reused"
     results: dict[str, dict]  # EVAL_DISTRIBUTIONS name -> evaluate_policy's result
+    eval_seconds: float  # wall-clock of the evaluation stage (its evaluations run side by side)
     latency_ms: float  # inference latency per action chunk (CPU, EVAL_SAMPLER)
 
 
@@ -462,27 +560,24 @@ def run_main_job(
     train_seed: int | None = None,
 ) -> MainJobResult:
     """The four stages in the job directory ``out`` (opened by
-    :func:`~lerobot_graphdiff.pipelines.job_dirs.open_job_dir`), each printed as it starts: the data (:func:`prepare_data`), ``policy`` trained with ``config`` for ``steps``
-    steps (with training seed ``train_seed``, default the config's), evaluated on ``episodes`` episodes of each of
+    :func:`~lerobot_graphdiff.pipelines.job_dirs.open_job_dir`), each printed as it starts: the data
+    (:func:`prepare_data`), ``policy`` trained with ``config`` for ``steps`` steps (:func:`train_stage`, with
+    training seed ``train_seed``, default the config's), evaluated on ``episodes`` episodes of each of
     :data:`EVAL_DISTRIBUTIONS` (eval seed ``seed``), and its chunk latency."""
     data = prepare_data(task, num_demos, out)
 
     print(f"[3/4] training {POLICIES[policy]} for {steps} steps (log: {out / 'logs' / 'train.log'})", flush=True)
-    checkpoint = train_policy(
+    checkpoint, training = train_stage(
         data,
-        fresh_stage_dir(out, out / "train"),
-        out / "logs" / "train.log",
+        out,
+        config,
         steps=steps,
         batch_size=size.batch_size,
-        policy_args=[
-            f"--config_path={config}",
-            *size.policy_overrides,
-            *([] if train_seed is None else [f"--seed={train_seed}"]),
-        ],
+        policy_args=[*size.policy_overrides, *([] if train_seed is None else [f"--seed={train_seed}"])],
     )
 
     side_by_side = EVAL_WORKERS > 1
-    evaluations = {}
+    evaluations, eval_start = {}, time.perf_counter()
     with ThreadPoolExecutor(max_workers=EVAL_WORKERS) as pool:
         for name, env_args in EVAL_DISTRIBUTIONS:
             log = out / "logs" / f"eval_{name}.log"
@@ -502,5 +597,6 @@ def run_main_job(
                 threads=1 if side_by_side else None,
             )
     results = {name: future.result() for name, future in evaluations.items()}
+    eval_seconds = time.perf_counter() - eval_start
     latency = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
-    return MainJobResult(data, checkpoint, results, latency)
+    return MainJobResult(data, checkpoint, training, results, eval_seconds, latency)

@@ -83,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"task                 {args.task} ({'quick smoke test' if args.quick else 'full run'})")
     print(f"policy               {main_job.POLICIES[args.policy]} ({config})")
     train_seed = args.train_seed if args.train_seed is not None else main_job.config_seed(config)
-    print(f"training             {steps} steps, seed {train_seed}")
+    how = "" if job.training == "trained" else f" ({job.training})"
+    print(f"training             {steps} steps, seed {train_seed}{how}")
     gen = data.generation
     print(
         f"demos                {data.demo_file} ({gen.num_demos} demos, expert success {100 * gen.success_rate:.0f} %)"
@@ -100,8 +101,11 @@ def main(argv: list[str] | None = None) -> int:
         + " episodes ended with an unstable simulation (counted as failures)"
     )
     print(f"inference latency    {job.latency_ms:.1f} ms per action chunk (CPU, DDIM-10)")
-    eval_s = sum(info["eval_s"] for info in results.values())
-    print(f"eval time            {eval_s:.0f} s ({60 * episodes * len(results) / max(eval_s, 1e-9):.1f} episodes/min)")
+    eval_s, together = job.eval_seconds, ", side by side" if main_job.EVAL_WORKERS > 1 else ""
+    print(
+        f"eval time            {eval_s:.0f} s for {episodes * len(results)} episodes{together} "
+        f"({60 * episodes * len(results) / max(eval_s, 1e-9):.1f} episodes/min)"
+    )
     print(f"videos               {out / 'eval'}/<objects>/videos")
     print(f"logs                 {out / 'logs'} (each starts with the exact command)")
     print(f"total                {(time.perf_counter() - start) / 60:.1f} min")

@@ -10,10 +10,13 @@ from lerobot_graphdiff.pipelines.job_dirs import (
     MARKER,
     JobDirError,
     code_fingerprint,
+    finish_record,
     fresh_stage_dir,
     open_job_dir,
     record_path,
+    recorded_progress,
     reuse_or_build,
+    start_record,
 )
 
 TOOL = "graphdiff-main"
@@ -21,9 +24,7 @@ TOOL = "graphdiff-main"
 
 def _snapshot(root):
     """Every path under ``root`` with its content (files) or None (directories)."""
-    return {
-        str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None) for p in sorted(root.rglob("*"))
-    }
+    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None) for p in sorted(root.rglob("*"))}
 
 
 @pytest.mark.parametrize("force", [False, True])
@@ -160,3 +161,15 @@ def test_code_fingerprint_follows_the_source_files(tmp_path):
     single = code_fingerprint([tmp_path / "pkg" / "a.py"])
     (tmp_path / "pkg" / "b.py").write_text("y = 1\n")
     assert code_fingerprint([tmp_path / "pkg" / "a.py"]) == single
+
+
+def test_a_resumable_stage_reports_how_far_its_run_with_the_same_inputs_got(tmp_path):
+    out = open_job_dir(tmp_path / "job", TOOL)
+    assert recorded_progress(out, "train", {"steps": 6}) is None
+    start_record(out, "train", {"steps": 6})
+    assert recorded_progress(out, "train", {"steps": 6}) == "started"
+    assert recorded_progress(out, "train", {"steps": 8}) is None
+    finish_record(out, "train", {"steps": 6}, {"checkpoint": "c"})
+    assert recorded_progress(out, "train", {"steps": 6}) == "finished"
+    record_path(out, "train").write_text("not json")
+    assert recorded_progress(out, "train", {"steps": 6}) is None

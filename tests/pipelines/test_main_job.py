@@ -5,6 +5,7 @@ The command's options and output directory checks are tested in tests/scripts/te
 import json
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +26,7 @@ from lerobot_graphdiff.pipelines.main_job import (
     prepare_data,
     run_stage,
     train_policy,
+    train_stage,
 )
 
 GRAPHDIFF_MAIN = str(Path(sys.executable).parent / "graphdiff-main")
@@ -172,6 +174,58 @@ def test_a_real_lerobot_eval_counts_the_episodes_that_ended_unstable(tmp_path, l
     assert info["unstable_episodes"] == 3, log.read_text()[-3000:]
     assert info["n_episodes"] == 3 and info["pc_success"] == 0.0
     assert "--eval.batch_size=1" in log.read_text().splitlines()[0]
+
+
+def _step_losses(log: str) -> dict[int, float]:
+    return {int(step): float(loss) for step, loss in re.findall(r"step:(\d+) .*?loss:([0-9.]+)", log)}
+
+
+@pytest.mark.slow
+def test_a_stopped_training_resumes_at_its_last_checkpoint_and_a_finished_one_is_reused(
+    tmp_path, lift_dataset, tiny_graphddpm_flags, monkeypatch, capsys
+):
+    """The state a job killed while saving its step-6 checkpoint leaves (record "started", ``last`` at step 3, an
+    incomplete step-6 folder) resumes at step 3 with the uninterrupted run's losses; a finished run is reused; other
+    inputs train from scratch. Every run keeps only its newest checkpoint."""
+    from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
+    from lerobot_graphdiff.pipelines.job_dirs import start_record
+
+    out = open_job_dir(tmp_path / "job", "graphdiff-main")
+    train = episodes_in_mask(lift_dataset.root, "train")
+    data = PreparedData("Lift", lift_dataset.source, lift_dataset.root, lift_dataset.repo_id, train, None, None)
+    config, log = default_config("graphddpm", "Lift"), out / "logs" / "train.log"
+    stage = dict(batch_size=4, policy_args=[*tiny_graphddpm_flags, "--policy.scheduler_warmup_steps=1"])
+    checkpoints = out / "train" / "checkpoints"
+    monkeypatch.setattr(main_job, "CHECKPOINTS_PER_RUN", 2)  # 6 steps: a checkpoint at steps 3 and 6
+
+    with monkeypatch.context() as keep_all:
+        keep_all.setattr(main_job, "prune_older_checkpoints", lambda train_dir: None)
+        final, how = train_stage(data, out, config, steps=6, **stage)
+    assert how == "trained" and final == checkpoints / "last" / "pretrained_model"
+    uninterrupted = _step_losses(log.read_text())
+    assert sorted(uninterrupted) == [1, 2, 3, 4, 5, 6]
+
+    (checkpoints / "last").unlink()
+    (checkpoints / "last").symlink_to("000003")
+    shutil.rmtree(checkpoints / "000006" / "training_state")
+    start_record(out, "train", json.loads(record_path(out, "train").read_text())["inputs"])
+    final, how = train_stage(data, out, config, steps=6, **stage)
+    assert how == "resumed from step 3" and "resuming at step 3" in capsys.readouterr().out
+    resumed_log = log.read_text()
+    assert resumed_log.startswith("$ ") and resumed_log.count("\n$ ") == 1  # appended after the first run's log
+    assert "--resume=true" in resumed_log.split("\n$ ")[1].splitlines()[0]
+    resumed = _step_losses(resumed_log.split("\n$ ")[1])
+    assert resumed == {step: loss for step, loss in uninterrupted.items() if step > 3}
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["000006", "last"]
+    assert (checkpoints / "last").resolve().name == "000006" and (final / "model.safetensors").is_file()
+
+    weights = _mtime(final / "model.safetensors")
+    final, how = train_stage(data, out, config, steps=6, **stage)
+    assert how == "reused" and _mtime(final / "model.safetensors") == weights and log.read_text() == resumed_log
+
+    final, how = train_stage(data, out, config, steps=8, **stage)
+    assert how == "trained" and sorted(_step_losses(log.read_text())) == list(range(1, 9))
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["000008", "last"]
 
 
 @pytest.mark.slow

@@ -52,7 +52,7 @@ def _config_of(directory: Path, name: str, policy_type: str) -> Path:
 
 @pytest.fixture
 def captured_training(tmp_path, monkeypatch):
-    """main() up to its training stage, with stub configs and data: the train_policy kwargs it was called with."""
+    """main() up to its training stage, with stub configs and data: the config and kwargs train_stage got."""
     configs = tmp_path / "configs"
     configs.mkdir()
     for policy in ("graphddpm", "argg"):
@@ -61,11 +61,11 @@ def captured_training(tmp_path, monkeypatch):
     monkeypatch.setattr(main_job, "prepare_data", lambda *args, **kwargs: None)
     calls = []
 
-    def train_policy(*args, **kwargs):
-        calls.append(kwargs)
+    def train_stage(data, out, config, **kwargs):
+        calls.append({"config": config, **kwargs})
         raise _Stop
 
-    monkeypatch.setattr(main_job, "train_policy", train_policy)
+    monkeypatch.setattr(main_job, "train_stage", train_stage)
 
     def run(*argv: str, quick: bool = True) -> dict:
         with pytest.raises(_Stop):
@@ -87,7 +87,7 @@ def captured_training(tmp_path, monkeypatch):
 def test_policy_and_task_choose_the_config(captured_training, capsys, argv, config, name):
     configs, run = captured_training
     kwargs = run(*argv)
-    assert f"--config_path={configs / config}" in kwargs["policy_args"]
+    assert kwargs["config"] == configs / config
     assert f"training {name} for 4 steps" in capsys.readouterr().out
 
 

@@ -1,0 +1,61 @@
+"""The checkpoints of a lerobot-train output directory: the one a stopped run resumes from, and pruning.
+
+lerobot-train writes ``<train dir>/checkpoints/<step>/`` (``pretrained_model/`` and ``training_state/``) every
+``save_freq`` steps and after the last one, then moves the ``last`` link to it. A run killed while it saves leaves
+a newer, incomplete step folder beside the complete one ``last`` names; only the ``last`` one is trusted.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR, TRAINING_STATE_DIR
+
+# The line lerobot-train logs when it starts writing a checkpoint (after the previous one was complete).
+SAVING_LINE = "Checkpoint policy after step"
+
+
+def last_checkpoint(train_dir: Path) -> Path | None:
+    """The step folder ``last`` links to, where it holds a resumable checkpoint (its train config and training
+    state); None otherwise (no run, or no checkpoint written yet)."""
+    link = train_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK
+    if not link.is_symlink():
+        return None
+    target = link.resolve()
+    resumable = (target / PRETRAINED_MODEL_DIR / "train_config.json").is_file() and (
+        target / TRAINING_STATE_DIR
+    ).is_dir()
+    return target if resumable else None
+
+
+def checkpoint_step(checkpoint: Path) -> int:
+    """The training step of a step folder (``.../checkpoints/004000`` -> 4000)."""
+    return int(checkpoint.name)
+
+
+def _step_folders(train_dir: Path) -> list[Path]:
+    root = train_dir / CHECKPOINTS_DIR
+    if not root.is_dir():
+        return []
+    return [p for p in root.iterdir() if p.is_dir() and not p.is_symlink() and p.name.isdigit()]
+
+
+def prune_older_checkpoints(train_dir: Path) -> None:
+    """Delete the step folders older than the one ``last`` links to. Newer ones stay: one may be being written."""
+    last = last_checkpoint(train_dir)
+    if last is None:
+        return
+    for folder in _step_folders(train_dir):
+        if checkpoint_step(folder) < checkpoint_step(last):
+            shutil.rmtree(folder)
+
+
+def drop_unfinished_checkpoints(train_dir: Path) -> None:
+    """Delete the step folders newer than the one ``last`` links to: saves a stopped run did not finish."""
+    last = last_checkpoint(train_dir)
+    if last is None:
+        return
+    for folder in _step_folders(train_dir):
+        if checkpoint_step(folder) > checkpoint_step(last):
+            shutil.rmtree(folder)
