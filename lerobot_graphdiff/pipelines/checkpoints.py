@@ -7,13 +7,11 @@ a newer, incomplete step folder beside the complete one ``last`` names; only the
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR, TRAINING_STATE_DIR
-
-# The line lerobot-train logs when it starts writing a checkpoint (after the previous one was complete).
-SAVING_LINE = "Checkpoint policy after step"
 
 
 def last_checkpoint(train_dir: Path) -> Path | None:
@@ -59,3 +57,20 @@ def drop_unfinished_checkpoints(train_dir: Path) -> None:
     for folder in _step_folders(train_dir):
         if checkpoint_step(folder) > checkpoint_step(last):
             shutil.rmtree(folder)
+
+
+class PruneWhenLastMoves:
+    """A ``run_stage`` line callback for a running lerobot-train: whenever ``last`` has moved to a new checkpoint
+    since the previous output line, the older step folders are deleted, so a run holds one checkpoint at a time
+    (two while it writes the next)."""
+
+    def __init__(self, train_dir: Path):
+        self.train_dir = train_dir
+        self._link = train_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK
+        self._seen: str | None = None
+
+    def __call__(self, line: str) -> None:
+        target = os.readlink(self._link) if self._link.is_symlink() else None
+        if target != self._seen:
+            self._seen = target
+            prune_older_checkpoints(self.train_dir)

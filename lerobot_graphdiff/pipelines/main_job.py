@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 
 from lerobot_graphdiff.evaluation.latency import checkpoint_chunk_latency_ms
 from lerobot_graphdiff.pipelines.checkpoints import (
-    SAVING_LINE,
+    PruneWhenLastMoves,
     checkpoint_step,
     drop_unfinished_checkpoints,
     last_checkpoint,
@@ -426,17 +426,13 @@ def train_stage(
         print(f"  reused {final} (an earlier run of the job trained it with the same inputs)", flush=True)
         return final, "reused"
 
-    def prune(line: str) -> None:
-        if SAVING_LINE in line:  # the previous checkpoint is complete and `last` names it
-            prune_older_checkpoints(train_dir)
-
     if progress == "started" and last is not None:
         drop_unfinished_checkpoints(train_dir)
         print(
             f"  resuming at step {checkpoint_step(last)}: an earlier run with the same inputs stopped there", flush=True
         )
         resume = [f"--config_path={last / 'pretrained_model' / 'train_config.json'}", "--resume=true"]
-        run_stage([*cli("graphdiff-train"), *resume], log, on_line=prune, append=True)
+        run_stage([*cli("graphdiff-train"), *resume], log, on_line=PruneWhenLastMoves(train_dir), append=True)
         how = f"resumed from step {checkpoint_step(last)}"
     else:
         fresh_stage_dir(out, train_dir)
@@ -449,7 +445,7 @@ def train_stage(
             batch_size=batch_size,
             policy_args=[f"--config_path={config}", *policy_args],
             save_freq=max(1, steps // CHECKPOINTS_PER_RUN),
-            on_line=prune,
+            on_line=PruneWhenLastMoves(train_dir),
         )
         how = "trained"
     prune_older_checkpoints(train_dir)

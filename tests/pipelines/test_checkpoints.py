@@ -4,6 +4,7 @@ real train loop's folders are used in tests/pipelines/test_main_job.py)."""
 from pathlib import Path
 
 from lerobot_graphdiff.pipelines.checkpoints import (
+    PruneWhenLastMoves,
     checkpoint_step,
     drop_unfinished_checkpoints,
     last_checkpoint,
@@ -56,3 +57,19 @@ def test_without_a_resumable_last_checkpoint_nothing_is_deleted(tmp_path):
     prune_older_checkpoints(tmp_path)
     drop_unfinished_checkpoints(tmp_path)
     assert _steps(tmp_path) == ["001000", "002000"]
+
+
+def test_a_running_trainings_older_checkpoints_go_as_soon_as_last_moves(tmp_path):
+    prune = PruneWhenLastMoves(tmp_path)
+    prune("Training:   1%|          | 1/3000")  # no checkpoint yet
+    _checkpoint(tmp_path, 1000)
+    _point_last_at(tmp_path, 1000)
+    _checkpoint(tmp_path, 2000, complete=False)  # being written
+    prune("INFO ... Checkpoint policy after step 2000")
+    assert _steps(tmp_path) == ["001000", "002000", "last"]
+    (tmp_path / "checkpoints" / "002000" / "pretrained_model" / "train_config.json").write_text("{}")
+    (tmp_path / "checkpoints" / "002000" / "training_state").mkdir()
+    (tmp_path / "checkpoints" / "last").unlink()
+    _point_last_at(tmp_path, 2000)
+    prune("Training:  67%|######6   | 2001/3000")
+    assert _steps(tmp_path) == ["002000", "last"]
