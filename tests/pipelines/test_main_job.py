@@ -199,6 +199,7 @@ def test_a_stopped_training_resumes_at_its_last_checkpoint_and_a_finished_one_is
     monkeypatch.setattr(main_job, "CHECKPOINTS_PER_RUN", 2)  # 6 steps: a checkpoint at steps 3 and 6
 
     with monkeypatch.context() as keep_all:
+        keep_all.setattr(main_job, "PruneWhenLastMoves", lambda train_dir: lambda line: None)
         keep_all.setattr(main_job, "prune_older_checkpoints", lambda train_dir: None)
         final, how = train_stage(data, out, config, steps=6, **stage)
     assert how == "trained" and final == checkpoints / "last" / "pretrained_model"
