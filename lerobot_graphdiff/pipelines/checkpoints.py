@@ -32,31 +32,26 @@ def checkpoint_step(checkpoint: Path) -> int:
     return int(checkpoint.name)
 
 
-def _step_folders(train_dir: Path) -> list[Path]:
-    root = train_dir / CHECKPOINTS_DIR
-    if not root.is_dir():
-        return []
-    return [p for p in root.iterdir() if p.is_dir() and not p.is_symlink() and p.name.isdigit()]
+def _delete_step_folders(train_dir: Path, newer: bool) -> None:
+    """Delete the step folders newer (``newer``) or older than the one ``last`` links to; nothing without it."""
+    last = last_checkpoint(train_dir)
+    if last is None:
+        return
+    for folder in (train_dir / CHECKPOINTS_DIR).iterdir():
+        if folder.is_dir() and not folder.is_symlink() and folder.name.isdigit():
+            step, last_step = checkpoint_step(folder), checkpoint_step(last)
+            if (step > last_step) if newer else (step < last_step):
+                shutil.rmtree(folder)
 
 
 def prune_older_checkpoints(train_dir: Path) -> None:
     """Delete the step folders older than the one ``last`` links to. Newer ones stay: one may be being written."""
-    last = last_checkpoint(train_dir)
-    if last is None:
-        return
-    for folder in _step_folders(train_dir):
-        if checkpoint_step(folder) < checkpoint_step(last):
-            shutil.rmtree(folder)
+    _delete_step_folders(train_dir, newer=False)
 
 
 def drop_unfinished_checkpoints(train_dir: Path) -> None:
     """Delete the step folders newer than the one ``last`` links to: saves a stopped run did not finish."""
-    last = last_checkpoint(train_dir)
-    if last is None:
-        return
-    for folder in _step_folders(train_dir):
-        if checkpoint_step(folder) > checkpoint_step(last):
-            shutil.rmtree(folder)
+    _delete_step_folders(train_dir, newer=True)
 
 
 class PruneWhenLastMoves:
