@@ -1,49 +1,62 @@
-"""The ``graphdiff-compare`` pipeline: GraphDDPM and LeRobot's built-in ``diffusion`` policy side by side.
+"""The ``graphdiff-compare`` pipeline: a graph policy (GraphDDPM or ARGG) and LeRobot's built-in ``diffusion``
+policy side by side.
 
 The ``graphdiff-main`` pipeline, run once for the data and several times for training: the same scripted demos and
-LeRobotDataset (train split), GraphDDPM from ``configs/graphddpm_<task>.json`` (the Lift one where the task has
-none) and ``diffusion`` with the Diffusion Policy settings used for comparisons (state-only: ``observation.state``
-and ``observation.environment_state``; horizon 16, 8 action steps, 2 observation steps, U-Net 256-512-1024 with a
-256-d step embedding, MIN_MAX normalization of the environment state too), with the same batch size, training
-seed and cached data loading (``graphdiff-train``). Every trained policy is evaluated by ``lerobot-eval`` on the
-same seeded episodes (objects re-randomised at each reset, as in the demos) with the same sampler (DDIM-10):
+LeRobotDataset (train split), the graph policy from ``configs/<policy>_<task>.json`` (the Lift one where the task
+has none) and ``diffusion`` with the Diffusion Policy settings used for comparisons (state-only:
+``observation.state`` and ``observation.environment_state``; horizon 16, 8 action steps, 2 observation steps,
+U-Net 256-512-1024 with a 256-d step embedding, MIN_MAX normalization of the environment state too), with the
+same batch size, training seed and cached data loading (``graphdiff-train``). Every trained policy is evaluated
+by ``lerobot-eval`` on the same seeded episodes (objects re-randomised at each reset, as in the demos) with the
+same sampler (DDIM-10), two evaluations side by side on two cores:
 
-- **equal training wall-clock**: diffusion trained for the steps that fit in GraphDDPM's training time, as a run
-  of its own (its cosine LR schedule ends there, its warm-up is at most a tenth of it), not a checkpoint of a
-  longer run. The step count comes from a short timing run of diffusion (:func:`steps_within`);
-- **equal training steps**: diffusion trained for GraphDDPM's step count, or for ``diffusion_steps`` where that
-  many do not fit (the row then says how many it got).
+- **equal training wall-clock**: diffusion trained for the steps that fit in the graph policy's training time, as
+  a run of its own (its cosine LR schedule ends there, its warm-up is at most a tenth of it), not a checkpoint of
+  a longer run. The step count comes from a short timing run of diffusion (:func:`steps_within`);
+- **equal training steps**: diffusion trained for the graph policy's step count, or for ``diffusion_steps`` where
+  that many do not fit (the row then says how many it got).
 
 Training time is measured from the train log, identically for every run: lerobot-train logs, every ``log_freq``
 steps, the mean update time (``updt_s``) and data time (``data_s``, loading + preprocessing) per step over that
 window; the time at step ``s`` is the sum of ``log_freq * (updt_s + data_s)`` over the windows up to ``s``
 (:class:`TrainingClock`). It counts the optimisation loop only (first-batch start-up included), not process
-start-up, dataset loading or checkpoint writing. Each run keeps one checkpoint, its last.
+start-up, dataset loading or checkpoint writing.
 
-The summary also counts, per evaluated policy, the episodes that ended with an unstable simulation. The output
-directory is the job's own, with ``graphdiff-main``'s rerun semantics (the data stages are reused, training and
-evaluation rerun, ``--force`` starts over; see :mod:`lerobot_graphdiff.pipelines.job_dirs`).
+Every training is a resumable ``graphdiff-main`` training stage (``train_stage``, keeping its newest
+checkpoint): a rerun of the job reuses the finished ones and resumes a stopped one at its last checkpoint, with
+the same clock (the windows the stopped run logged past that checkpoint are not counted), so a comparison longer
+than a session can be finished by running its command again. The summary also counts, per evaluated policy, the
+episodes that ended with an unstable simulation. The output directory is the job's own, with ``graphdiff-main``'s
+rerun semantics (the data stages and the diffusion timing are reused, evaluation reruns, ``--force`` starts over;
+see :mod:`lerobot_graphdiff.pipelines.job_dirs`).
 """
 
 from __future__ import annotations
 
 import json
 import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from lerobot_graphdiff.evaluation.latency import checkpoint_chunk_latency_ms
 from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
-from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir
+from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir, reuse_or_build
 from lerobot_graphdiff.pipelines.main_job import (
     EVAL_DISTRIBUTIONS,
     EVAL_SAMPLER,
+    EVAL_WORKERS,
+    POLICIES,
+    RESUMED_AT,
     JobSize,
     PreparedData,
     evaluate_policy,
-    largest_divisor_at_most,
     prepare_data,
+    run_frequencies,
     train_policy,
+    train_stage,
+    training_inputs,
+    training_paths,
 )
 
 COMPARE_TASKS = ("Lift", "NutAssemblySquare")
@@ -62,6 +75,7 @@ QUICK_DIFFUSION_NET = ("--policy.down_dims=[16,32,64]", "--policy.diffusion_step
 
 _UPDATE_S = re.compile(r"updt_s:([\d.]+)")
 _DATA_S = re.compile(r"data_s:([\d.]+)")
+_RESUMED = re.compile(rf"^{re.escape(RESUMED_AT)}(\d+)$")
 # The diffusion timing run, (steps, log_freq): several windows after the first, start-up-heavy one.
 TIMING, QUICK_TIMING = (60, 10), (4, 1)
 
@@ -106,7 +120,9 @@ class TrainingClock:
     line at a time (:meth:`feed`), so a hook on a running training never re-reads its log.
 
     Each metrics line holds the window's mean ``updt_s`` and ``data_s`` per step; lines are counted rather
-    than their ``step:`` field read, which lerobot rounds (``step:6K``).
+    than their ``step:`` field read, which lerobot rounds (``step:6K``). A resumed run's log (``train_stage``)
+    goes on after a ``RESUMED_AT`` line naming the checkpoint's step: the windows logged after that checkpoint
+    by the stopped run, which the resumed run trains again, are dropped, and the count restarts there.
     """
 
     def __init__(self, log_freq: int):
@@ -115,6 +131,14 @@ class TrainingClock:
         self._step, self._elapsed = 0, 0.0
 
     def feed(self, line: str) -> None:
+        resumed = _RESUMED.match(line.strip())
+        if resumed:
+            step = int(resumed[1])
+            if step not in self.seconds:
+                raise ValueError(f"the log resumes at step {step}, where none of its {self.log_freq}-step windows ends")
+            self.seconds = {s: t for s, t in self.seconds.items() if s <= step}
+            self._step, self._elapsed = step, self.seconds[step]
+            return
         update, data = _UPDATE_S.search(line), _DATA_S.search(line)
         if update and data:
             self._step += self.log_freq
@@ -169,6 +193,7 @@ def run_comparison(
     out: Path,
     *,
     task: str,
+    policy: str,
     config: Path,
     size: JobSize,
     quick: bool,
@@ -179,65 +204,82 @@ def run_comparison(
     warmup_steps: int | None = None,
     diffusion_steps: int | None = None,
 ) -> tuple[list[ComparisonRow], dict]:
-    """The seven stages in the job directory ``out``, each printed as it starts: the data, GraphDDPM trained with
-    ``config`` for ``steps`` steps, a timing run of diffusion, diffusion for the steps that fit in GraphDDPM's
-    training time, then for ``diffusion_steps`` (default ``steps``; 0: no equal-steps run), and every trained
-    policy evaluated on ``episodes`` episodes (eval seed ``seed``). ``warmup_steps`` sets every run's LR warm-up
-    (default: GraphDDPM's config's, and for diffusion :func:`warmup_within` its run). Returns the evaluated rows
-    and the summary written to ``out/compare.json``.
+    """The seven stages in the job directory ``out``, each printed as it starts: the data, graph policy ``policy``
+    (a key of ``POLICIES``) trained with ``config`` for ``steps`` steps, a timing run of diffusion, diffusion for
+    the steps that fit in the graph policy's training time, then for ``diffusion_steps`` (default ``steps``; 0: no
+    equal-steps run), and every trained policy evaluated on ``episodes`` episodes (eval seed ``seed``).
+    ``warmup_steps`` sets every run's LR warm-up (default: the graph policy's config's, and for diffusion
+    :func:`warmup_within` its run). Each training is ``train_stage`` run ``<name>``: a rerun reuses a finished one
+    and resumes a stopped one, and the timing run is reused with its inputs, so the equal-wall-clock run keeps its
+    step count. Returns the evaluated rows and the summary written to ``out/compare.json``.
     """
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-    logs, train = out / "logs", out / "train"
+    logs = out / "logs"
     train_config = json.loads(config.read_text())
     data = prepare_data(task, num_demos, out, num_stages=7)
     diffusion_args = diffusion_policy_args(data, quick, seed=train_config["seed"])
     diffusion_steps = steps if diffusion_steps is None else diffusion_steps
+    graph_name = POLICIES[policy]
 
     def warmup(run_steps: int | None) -> list[str]:
-        """The warm-up flag of a diffusion run of ``run_steps`` (None: GraphDDPM's, its config's own)."""
+        """The warm-up flag of a diffusion run of ``run_steps`` (None: the graph policy's, its config's own)."""
         if warmup_steps is not None:
             return [f"--policy.scheduler_warmup_steps={warmup_steps}"]
         if run_steps is None:
             return []
         return [f"--policy.scheduler_warmup_steps={warmup_within(run_steps, DiffusionConfig.scheduler_warmup_steps)}"]
 
-    def timed_training(name: str, run_steps: int, policy_args: list[str], log_freq: int | None = None):
-        """One training run under ``train/<name>``: its last checkpoint and its :class:`TrainingClock` seconds."""
-        log_freq = log_freq or largest_divisor_at_most(run_steps, max(1, run_steps // 20))
-        log = logs / f"train_{name}.log"
-        checkpoint = train_policy(
-            data,
-            train / name,
-            log,
-            steps=run_steps,
-            batch_size=size.batch_size,
-            policy_args=policy_args,
-            log_freq=log_freq,
+    def timed_training(name: str, run_steps: int, policy_args: list[str], run_config: Path | None = None):
+        """Training run ``name``: its last checkpoint and its :class:`TrainingClock` seconds."""
+        checkpoint, _ = train_stage(
+            data, out, run_config, steps=run_steps, batch_size=size.batch_size, policy_args=policy_args, run=name
         )
-        return checkpoint, training_clock(log.read_text(), log_freq)
+        _, log_freq = run_frequencies(run_steps)
+        return checkpoint, training_clock(training_paths(out, name)[2].read_text(), log_freq)
 
-    fresh_stage_dir(out, train)
-    print(f"[3/7] training GraphDDPM for {steps} steps (log: {logs / 'train_graphddpm.log'})", flush=True)
+    print(f"[3/7] training {graph_name} for {steps} steps (log: {training_paths(out, policy)[2]})", flush=True)
     graph_checkpoint, graph_clock = timed_training(
-        "graphddpm", steps, [f"--config_path={config}", *size.policy_overrides, *warmup(None)]
+        policy, steps, [*size.policy_overrides, *warmup(None)], run_config=config
     )
     graph_seconds = graph_clock[steps]
-    runs = [("GraphDDPM", "reference", steps, graph_checkpoint, graph_seconds, "graphddpm")]
+    runs = [(graph_name, "reference", steps, graph_checkpoint, graph_seconds, policy)]
 
     timing_steps, timing_log_freq = QUICK_TIMING if quick else TIMING
-    print(f"[4/7] timing diffusion over {timing_steps} steps (log: {logs / 'train_diffusion_timing.log'})", flush=True)
-    _, timing_clock = timed_training(
+    timing_log = logs / "train_diffusion_timing.log"
+    print(f"[4/7] timing diffusion over {timing_steps} steps (log: {timing_log})", flush=True)
+    timing_args = [*diffusion_args, *warmup(timing_steps), "--save_checkpoint=false"]
+
+    def time_diffusion(partial: Path) -> dict:
+        train_policy(
+            data,
+            partial,
+            timing_log,
+            steps=timing_steps,
+            batch_size=size.batch_size,
+            policy_args=timing_args,
+            log_freq=timing_log_freq,
+        )
+        partial.mkdir(exist_ok=True)  # the run saves nothing: the folder stands for the finished stage
+        return {"seconds": training_clock(timing_log.read_text(), timing_log_freq)}
+
+    timing_clock, reused = reuse_or_build(
+        out,
         "diffusion_timing",
-        timing_steps,
-        [*diffusion_args, *warmup(timing_steps), "--save_checkpoint=false"],
-        log_freq=timing_log_freq,
+        out / "train_diffusion_timing",
+        training_inputs(data, None, timing_args, timing_steps, size.batch_size),
+        time_diffusion,
+        lambda result: {int(step): float(seconds) for step, seconds in result["seconds"].items()},
     )
+    if reused:
+        print("  reused the timing of an earlier run with the same inputs", flush=True)
     same_time_steps = steps_within(timing_clock, graph_seconds)
+    if same_time_steps >= 20 * 20:  # whole log windows of 5 % (run_frequencies); the budget is kept within 5 %
+        same_time_steps -= same_time_steps % 20
 
     print(
-        f"[5/7] training diffusion for {same_time_steps} steps, what fits in GraphDDPM's {_duration(graph_seconds)} "
-        f"(log: {logs / 'train_diffusion_equal_time.log'})",
+        f"[5/7] training diffusion for {same_time_steps} steps, what fits in {graph_name}'s "
+        f"{_duration(graph_seconds)} (log: {training_paths(out, 'diffusion_equal_time')[2]})",
         flush=True,
     )
     checkpoint, clock = timed_training(
@@ -249,7 +291,7 @@ def run_comparison(
 
     if diffusion_steps:
         label = "equal steps" if diffusion_steps == steps else f"{diffusion_steps} steps (as many as fit)"
-        log = logs / "train_diffusion_equal_steps.log"
+        log = training_paths(out, "diffusion_equal_steps")[2]
         print(f"[6/7] training diffusion for {diffusion_steps} steps (log: {log})", flush=True)
         checkpoint, clock = timed_training(
             "diffusion_equal_steps", diffusion_steps, [*diffusion_args, *warmup(diffusion_steps)]
@@ -260,31 +302,41 @@ def run_comparison(
 
     print(f"[7/7] evaluating {episodes} seeded episodes per policy (seed {seed}, randomised objects)", flush=True)
     fresh_stage_dir(out, out / "eval")
+    side_by_side = EVAL_WORKERS > 1
+    with ThreadPoolExecutor(max_workers=EVAL_WORKERS) as pool:
+        evaluations = []
+        for shown, comparison, _, checkpoint, _, name in runs:
+            print(f"  {shown} ({comparison}): log {logs / f'eval_{name}.log'}", flush=True)
+            evaluations.append(
+                pool.submit(
+                    evaluate_policy,
+                    checkpoint,
+                    task,
+                    out / "eval" / name,
+                    logs / f"eval_{name}.log",
+                    episodes=episodes,
+                    batch_size=size.eval_batch_size,
+                    seed=seed,
+                    episode_length=size.episode_length,
+                    env_args=RANDOMISED_OBJECTS,
+                    label=f"[{name}] " if side_by_side else "",
+                    threads=1 if side_by_side else None,
+                )
+            )
     rows, latencies = [], {}
-    for policy, comparison, train_steps, checkpoint, seconds, name in runs:
-        print(f"  {policy} ({comparison}): log {logs / f'eval_{name}.log'}", flush=True)
-        info = evaluate_policy(
-            checkpoint,
-            task,
-            out / "eval" / name,
-            logs / f"eval_{name}.log",
-            episodes=episodes,
-            batch_size=size.eval_batch_size,
-            seed=seed,
-            episode_length=size.episode_length,
-            env_args=RANDOMISED_OBJECTS,
-        )
-        if policy not in latencies:  # the chunk latency depends on the architecture, not the weights
-            latencies[policy] = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
+    for (shown, comparison, train_steps, checkpoint, seconds, name), evaluation in zip(runs, evaluations, strict=True):
+        info = evaluation.result()
+        if shown not in latencies:  # the chunk latency depends on the architecture, not the weights
+            latencies[shown] = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
         rows.append(
             ComparisonRow(
-                policy,
+                shown,
                 comparison,
                 train_steps,
                 seconds,
                 info["pc_success"],
                 info["unstable_episodes"],
-                latencies[policy],
+                latencies[shown],
                 str(checkpoint),
                 str(out / "eval" / name),
             )
@@ -292,6 +344,7 @@ def run_comparison(
 
     summary = {
         "task": task,
+        "graph_policy": graph_name,
         "quick": quick,
         "num_demos": data.generation.num_demos,
         "train_episodes": len(data.train_episodes),

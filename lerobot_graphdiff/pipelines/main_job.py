@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 import shlex
@@ -87,6 +88,8 @@ TRAIN_CODE = (
 TRAIN_LIBRARIES = ("lerobot", "torch", "diffusers")
 # The job's training saves this many checkpoints, keeping only the newest: a stopped job loses at most a tenth.
 CHECKPOINTS_PER_RUN = 10
+# The line a resumed training's log gets before the resumed run's output, followed by the step it resumes at.
+RESUMED_AT = "graphdiff: resumed at step "
 
 # What RobosuiteGraphEnv logs (once: the episode then ends and its env is frozen) when a simulation goes unstable.
 UNSTABLE_LINE = re.compile(r"simulation unstable at step \d+")
@@ -389,38 +392,65 @@ def train_policy(
     return train_dir / "checkpoints" / "last" / "pretrained_model"
 
 
-def train_stage(
-    data: PreparedData,
-    out: Path,
-    config: Path,
-    *,
-    steps: int,
-    batch_size: int,
-    policy_args: Sequence[str] = (),
-) -> tuple[Path, str]:
-    """The job's training in ``out/train`` (log ``out/logs/train.log``): :func:`train_policy` with lerobot-train
-    JSON ``config`` and ``policy_args`` (flags after it), saving :data:`CHECKPOINTS_PER_RUN` checkpoints of which
-    only the newest is kept. Returns the final checkpoint's ``pretrained_model`` and how it was made:
+def run_frequencies(steps: int) -> tuple[int, int]:
+    """``(save_freq, log_freq)`` of a resumable run of ``steps``: :data:`CHECKPOINTS_PER_RUN` checkpoints and about
+    20 log windows, where every checkpoint and the last step end a window (a resumed run's
+    :class:`~lerobot_graphdiff.pipelines.compare.TrainingClock` restarts at its checkpoint's window). Step counts
+    with few divisors get more windows; multiples of 20 get exactly 20."""
+    save_freq = max(1, steps // CHECKPOINTS_PER_RUN)
+    return save_freq, largest_divisor_at_most(math.gcd(steps, save_freq), max(1, steps // 20))
 
-    - ``"reused"``: an earlier run of the job with the same inputs (dataset, train episodes, config content, flags,
-      steps, batch size, training code and libraries) finished it;
-    - ``"resumed from step N"``: such a run stopped after its step-N checkpoint, and ``graphdiff-train --resume``
-      went on from there (exactly as if it had not stopped, see :mod:`lerobot_graphdiff.training.train`),
-      appending to the log;
-    - ``"trained"``: from scratch, in an emptied ``out/train``.
-    """
-    train_dir, log = out / "train", out / "logs" / "train.log"
-    inputs = {
+
+def training_inputs(
+    data: PreparedData, config: Path | None, policy_args: Sequence[str], steps: int, batch_size: int
+) -> dict:
+    """What a training run of ``data``'s train split depends on (a rerun with other inputs trains again): the demos,
+    the dataset code, the train episodes, the lerobot-train JSON ``config``'s content, the flags, steps, batch
+    size, and the training code and libraries."""
+    return {
         "demos_sha256": file_sha256(data.demo_file),
         "dataset_code": data_code(DATASET_CODE),
         "train_episodes": data.train_episodes,
-        "config": json.loads(config.read_text()),
+        "config": None if config is None else json.loads(config.read_text()),
         "policy_args": list(policy_args),
         "steps": steps,
         "batch_size": batch_size,
         "code": code_fingerprint([SOURCE_ROOT / path for path in TRAIN_CODE], TRAIN_LIBRARIES),
     }
-    progress, last = recorded_progress(out, "train", inputs), last_checkpoint(train_dir)
+
+
+def training_paths(out: Path, run: str | None = None) -> tuple[str, Path, Path]:
+    """``(stage name, train dir, log)`` of training run ``run`` of the job in ``out``: ``train``, ``out/train`` and
+    ``out/logs/train.log`` for the job's one run (None), else ``train_<run>``, ``out/train_<run>`` and
+    ``out/logs/train_<run>.log``."""
+    stage = "train" if run is None else f"train_{run}"
+    return stage, out / stage, out / "logs" / f"{stage}.log"
+
+
+def train_stage(
+    data: PreparedData,
+    out: Path,
+    config: Path | None,
+    *,
+    steps: int,
+    batch_size: int,
+    policy_args: Sequence[str] = (),
+    run: str | None = None,
+) -> tuple[Path, str]:
+    """Training run ``run`` of the job in ``out`` (directory and log: :func:`training_paths`): :func:`train_policy`
+    with lerobot-train JSON ``config`` (None: the policy from ``policy_args`` alone) and ``policy_args`` (flags
+    after it), saving :data:`CHECKPOINTS_PER_RUN` checkpoints of which only the newest is kept, logging at
+    :func:`run_frequencies`. Returns the final checkpoint's ``pretrained_model`` and how it was made:
+
+    - ``"reused"``: an earlier run of the job with the same inputs (:func:`training_inputs`) finished it;
+    - ``"resumed from step N"``: such a run stopped after its step-N checkpoint, and ``graphdiff-train --resume``
+      went on from there (exactly as if it had not stopped, see :mod:`lerobot_graphdiff.training.train`),
+      appending to the log after a :data:`RESUMED_AT` line;
+    - ``"trained"``: from scratch, in an emptied train dir.
+    """
+    stage, train_dir, log = training_paths(out, run)
+    inputs = training_inputs(data, config, policy_args, steps, batch_size)
+    progress, last = recorded_progress(out, stage, inputs), last_checkpoint(train_dir)
     final = train_dir / "checkpoints" / "last" / "pretrained_model"
     if progress == "finished" and last is not None and checkpoint_step(last) == steps:
         print(f"  reused {final} (an earlier run of the job trained it with the same inputs)", flush=True)
@@ -428,28 +458,31 @@ def train_stage(
 
     if progress == "started" and last is not None:
         drop_unfinished_checkpoints(train_dir)
-        print(
-            f"  resuming at step {checkpoint_step(last)}: an earlier run with the same inputs stopped there", flush=True
-        )
+        step = checkpoint_step(last)
+        print(f"  resuming at step {step}: an earlier run with the same inputs stopped there", flush=True)
+        with open(log, "a") as log_file:
+            log_file.write(f"\n{RESUMED_AT}{step}\n")
         resume = [f"--config_path={last / 'pretrained_model' / 'train_config.json'}", "--resume=true"]
         run_stage([*cli("graphdiff-train"), *resume], log, on_line=PruneWhenLastMoves(train_dir), append=True)
-        how = f"resumed from step {checkpoint_step(last)}"
+        how = f"resumed from step {step}"
     else:
         fresh_stage_dir(out, train_dir)
-        start_record(out, "train", inputs)
+        start_record(out, stage, inputs)
+        save_freq, log_freq = run_frequencies(steps)
         train_policy(
             data,
             train_dir,
             log,
             steps=steps,
             batch_size=batch_size,
-            policy_args=[f"--config_path={config}", *policy_args],
-            save_freq=max(1, steps // CHECKPOINTS_PER_RUN),
+            policy_args=[*([] if config is None else [f"--config_path={config}"]), *policy_args],
+            save_freq=save_freq,
+            log_freq=log_freq,
             on_line=PruneWhenLastMoves(train_dir),
         )
         how = "trained"
     prune_older_checkpoints(train_dir)
-    finish_record(out, "train", inputs, {"checkpoint": str(final), "how": how})
+    finish_record(out, stage, inputs, {"checkpoint": str(final), "how": how})
     return final, how
 
 

@@ -1,8 +1,8 @@
-"""``graphdiff-compare``: GraphDDPM and LeRobot's built-in ``diffusion`` policy side by side.
+"""``graphdiff-compare``: a graph policy (GraphDDPM or ARGG) and LeRobot's built-in ``diffusion`` side by side.
 
 What is compared and how is described in :mod:`lerobot_graphdiff.pipelines.compare`
-(:func:`~lerobot_graphdiff.pipelines.compare.run_comparison`); this command picks the job's size and GraphDDPM's
-config from its options, opens the output directory and prints the table.
+(:func:`~lerobot_graphdiff.pipelines.compare.run_comparison`); this command picks the job's size and the graph
+policy's config from its options, opens the output directory and prints the table.
 """
 
 from __future__ import annotations
@@ -13,23 +13,29 @@ import time
 from pathlib import Path
 
 from lerobot_graphdiff.pipelines.compare import COMPARE_TASKS, format_table, run_comparison
-from lerobot_graphdiff.pipelines.main_job import FULL, QUICK
+from lerobot_graphdiff.pipelines.main_job import FULL, POLICIES, QUICK
 from lerobot_graphdiff.scripts.graphdiff_main import open_output_dir, resolve_config
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-compare", description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="Lift", choices=COMPARE_TASKS)
+    parser.add_argument(
+        "--policy", choices=tuple(POLICIES), default="graphddpm", help="the graph policy diffusion is compared with"
+    )
     parser.add_argument("--output-dir", type=Path, default=None, help="default: outputs/compare/<task>")
     parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes; the numbers mean nothing")
     parser.add_argument(
-        "--config", type=Path, default=None, help="GraphDDPM train config (default: configs/graphddpm_<task>.json)"
+        "--config",
+        type=Path,
+        default=None,
+        help="the graph policy's train config (default: configs/<policy>_<task>.json)",
     )
     parser.add_argument(
         "--train-steps",
         type=int,
         default=None,
-        help="GraphDDPM's (and the equal-steps diffusion run's); default: the config's steps",
+        help="the graph policy's (and the equal-steps diffusion run's); default: the config's steps",
     )
     parser.add_argument("--num-demos", type=int, default=None)
     parser.add_argument("--eval-episodes", type=int, default=None)
@@ -38,14 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--warmup-steps",
         type=int,
         default=None,
-        help="LR warm-up of every run (default: GraphDDPM's config's; diffusion's 500, at most a tenth of its run)",
+        help="LR warm-up of every run (default: the graph policy's config's; diffusion's 500, at most a tenth of its run)",
     )
     parser.add_argument(
         "--diffusion-steps",
         type=int,
         default=None,
         help="steps of the equal-steps diffusion run (default: --train-steps; fewer where that many do not fit, "
-        "0 for none); the equal-wall-clock run is sized from GraphDDPM's training time",
+        "0 for none); the equal-wall-clock run is sized from the graph policy's training time",
     )
     parser.add_argument(
         "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
@@ -59,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     size = QUICK if args.quick else FULL
     num_demos = args.num_demos or size.num_demos
     episodes = args.eval_episodes or size.eval_episodes
-    config = resolve_config(parser, args.config, "graphddpm", args.task)
+    config = resolve_config(parser, args.config, args.policy, args.task)
     steps = args.train_steps or size.steps_for(config)
     out_arg = args.output_dir or Path("outputs/compare") / args.task.lower()
     out = open_output_dir(parser, out_arg, "graphdiff-compare", args.force)
@@ -68,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     rows, summary = run_comparison(
         out,
         task=args.task,
+        policy=args.policy,
         config=config,
         size=size,
         quick=args.quick,

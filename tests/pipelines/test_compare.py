@@ -1,4 +1,4 @@
-"""graphdiff-compare: GraphDDPM vs LeRobot diffusion at equal steps and equal wall-clock, at smoke-test size."""
+"""graphdiff-compare: a graph policy vs LeRobot diffusion at equal steps and equal wall-clock, at smoke-test size."""
 
 import json
 import re
@@ -16,6 +16,7 @@ from lerobot_graphdiff.pipelines.compare import (
     training_clock,
     warmup_within,
 )
+from lerobot_graphdiff.pipelines.main_job import RESUMED_AT
 
 # Two metrics lines in lerobot-train 0.6.1's format (log_freq 500); the step field is rounded ("1K").
 LOG = (
@@ -30,6 +31,17 @@ LOG = (
 def test_training_clock_sums_update_and_data_time_per_window():
     clock = training_clock(LOG, log_freq=500)
     assert clock == pytest.approx({500: 300.0, 1000: 600.0})
+
+
+def test_a_resumed_log_is_timed_as_if_the_run_had_not_stopped():
+    """The stopped run logged windows 1-3 and saved at step 2; the resumed run trains step 3 again (and 4)."""
+    window = "updt_s:{:.3f} data_s:0.000"
+    stopped = [window.format(1.0), window.format(2.0), window.format(100.0)]
+    resumed = [window.format(3.0), window.format(4.0)]
+    log = "\n".join([*stopped, "", f"{RESUMED_AT}2", "$ graphdiff-train --resume=true", *resumed])
+    assert training_clock(log, log_freq=1) == pytest.approx({1: 1.0, 2: 3.0, 3: 6.0, 4: 10.0})
+    with pytest.raises(ValueError, match="resumes at step 5"):
+        training_clock("\n".join([*stopped, f"{RESUMED_AT}5"]), log_freq=1)
 
 
 def test_steps_within_extrapolates_the_steady_rate_after_the_first_window():
@@ -71,30 +83,30 @@ def test_the_table_counts_unstable_episodes():
 
 
 @pytest.mark.slow
-def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_path):
+def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock_and_a_rerun_reuses_the_trainings(
+    tmp_path,
+):
     out = tmp_path / "compare"
-    proc = subprocess.run(
-        [
-            str(Path(sys.executable).parent / "graphdiff-compare"),
-            "--quick",
-            "--warmup-steps",
-            "2",
-            "--output-dir",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    cmd = [
+        str(Path(sys.executable).parent / "graphdiff-compare"),
+        "--quick",
+        "--policy",
+        "argg",
+        "--warmup-steps",
+        "2",
+        "--output-dir",
+        str(out),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     table = proc.stdout.split("== graphdiff-compare summary")[-1]
-    for name in ("GraphDDPM", r"Diffusion \(equal steps\)", r"Diffusion \(equal wall-clock\)"):
+    for name in ("ARGG", r"Diffusion \(equal steps\)", r"Diffusion \(equal wall-clock\)"):
         assert re.search(rf"^{name}\s+\d+\s+[\d.]+ (s|min)\s+[\d.]+\s+[0-2]\s+[\d.]+ ms$", table, re.M), table
 
     summary = json.loads((out / "compare.json").read_text())
     rows = {row["comparison"]: row for row in summary["rows"]}
     graph, same_steps, same_time = rows["reference"], rows["equal steps"], rows["equal wall-clock"]
-    assert graph["policy"] == "GraphDDPM" and same_steps["policy"] == same_time["policy"] == "Diffusion"
+    assert graph["policy"] == "ARGG" and same_steps["policy"] == same_time["policy"] == "Diffusion"
     assert graph["train_steps"] == same_steps["train_steps"] == 4
     assert summary["eval_episodes"] == 2 and summary["eval_sampler"]["num_inference_steps"] == 10
     for row in summary["rows"]:
@@ -107,7 +119,7 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
         log = (out / "logs" / f"train_{name}.log").read_text()
         return training_clock(log, log_freq=1)[steps]
 
-    assert graph["train_seconds"] == pytest.approx(seconds("graphddpm", 4))
+    assert graph["train_seconds"] == pytest.approx(seconds("argg", 4))
     assert same_steps["train_seconds"] == pytest.approx(seconds("diffusion_equal_steps", 4))
     timing = training_clock((out / "logs" / "train_diffusion_timing.log").read_text(), log_freq=1)
     assert summary["diffusion_timing"] == {"steps": 4, "seconds": pytest.approx(timing[4])}
@@ -116,8 +128,8 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
     # Its own run, its own schedule: one checkpoint at its last step, the LR decayed to the end there.
     equal_time_config = json.loads(Path(same_time["checkpoint"], "train_config.json").read_text())
     assert equal_time_config["steps"] == same_time["train_steps"]
-    assert Path(same_time["checkpoint"]).parents[2].name == "diffusion_equal_time"
-    assert Path(same_steps["checkpoint"]).parents[2].name == "diffusion_equal_steps"
+    assert Path(same_time["checkpoint"]).parents[2].name == "train_diffusion_equal_time"
+    assert Path(same_steps["checkpoint"]).parents[2].name == "train_diffusion_equal_steps"
 
     # diffusion saw the two state vectors only (not the graph columns), with the environment state normalized.
     config = json.loads(Path(same_steps["checkpoint"], "config.json").read_text())
@@ -129,3 +141,16 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock(tmp_pa
     for row in (graph, same_steps, same_time):
         train_config = json.loads(Path(row["checkpoint"], "train_config.json").read_text())
         assert train_config["policy"]["scheduler_warmup_steps"] == 2, row["policy"]
+
+    # A rerun trains nothing and times nothing again: the finished trainings and the timing are reused, so the
+    # equal-wall-clock run keeps its step count; only the evaluations run again.
+    rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
+    assert rerun.stdout.count("an earlier run of the job trained it with the same inputs") == 3, rerun.stdout
+    assert "reused the timing of an earlier run" in rerun.stdout
+    again = {row["comparison"]: row for row in json.loads((out / "compare.json").read_text())["rows"]}
+    for comparison, row in rows.items():
+        assert (again[comparison]["train_steps"], again[comparison]["train_seconds"]) == (
+            row["train_steps"],
+            row["train_seconds"],
+        )

@@ -24,6 +24,7 @@ from lerobot_graphdiff.pipelines.main_job import (
     default_config,
     evaluate_policy,
     prepare_data,
+    run_frequencies,
     run_stage,
     train_policy,
     train_stage,
@@ -246,3 +247,13 @@ def test_quick_main_job_prints_a_measured_success_rate(tmp_path, check_quick_job
     assert re.search(r"training\s+4 steps, seed 7", proc.stdout)
     train_config = out / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     assert json.loads(train_config.read_text())["seed"] == 7
+
+
+@pytest.mark.parametrize(
+    "steps, expected",
+    [(40000, (4000, 2000)), (8000, (800, 400)), (3500, (350, 175)), (4, (1, 1)), (4139, (413, 1)), (4137, (413, 7))],
+)
+def test_every_checkpoint_and_the_last_step_end_a_log_window(steps, expected):
+    save_freq, log_freq = run_frequencies(steps)
+    assert (save_freq, log_freq) == expected
+    assert save_freq % log_freq == 0 and steps % log_freq == 0
