@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import re
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -45,12 +44,12 @@ from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir, reuse_or_build
 from lerobot_graphdiff.pipelines.main_job import (
     EVAL_DISTRIBUTIONS,
     EVAL_SAMPLER,
-    EVAL_WORKERS,
     POLICIES,
     RESUMED_AT,
+    EvalJob,
     JobSize,
     PreparedData,
-    evaluate_policy,
+    evaluate_side_by_side,
     prepare_data,
     run_frequencies,
     train_policy,
@@ -302,30 +301,13 @@ def run_comparison(
 
     print(f"[7/7] evaluating {episodes} seeded episodes per policy (seed {seed}, randomised objects)", flush=True)
     fresh_stage_dir(out, out / "eval")
-    side_by_side = EVAL_WORKERS > 1
-    with ThreadPoolExecutor(max_workers=EVAL_WORKERS) as pool:
-        evaluations = []
-        for shown, comparison, _, checkpoint, _, name in runs:
-            print(f"  {shown} ({comparison}): log {logs / f'eval_{name}.log'}", flush=True)
-            evaluations.append(
-                pool.submit(
-                    evaluate_policy,
-                    checkpoint,
-                    task,
-                    out / "eval" / name,
-                    logs / f"eval_{name}.log",
-                    episodes=episodes,
-                    batch_size=size.eval_batch_size,
-                    seed=seed,
-                    episode_length=size.episode_length,
-                    env_args=RANDOMISED_OBJECTS,
-                    label=f"[{name}] " if side_by_side else "",
-                    threads=1 if side_by_side else None,
-                )
-            )
+    jobs = []
+    for shown, comparison, _, checkpoint, _, name in runs:
+        print(f"  {shown} ({comparison}): log {logs / f'eval_{name}.log'}", flush=True)
+        jobs.append(EvalJob(name, checkpoint, out / "eval" / name, logs / f"eval_{name}.log", RANDOMISED_OBJECTS))
+    evaluated = evaluate_side_by_side(jobs, task, size, episodes=episodes, seed=seed)
     rows, latencies = [], {}
-    for (shown, comparison, train_steps, checkpoint, seconds, name), evaluation in zip(runs, evaluations, strict=True):
-        info = evaluation.result()
+    for (shown, comparison, train_steps, checkpoint, seconds, name), info in zip(runs, evaluated, strict=True):
         if shown not in latencies:  # the chunk latency depends on the architecture, not the weights
             latencies[shown] = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
         rows.append(

@@ -26,12 +26,10 @@ from collections.abc import Callable, Iterable
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import Literal
 
 MARKER = ".graphdiff-job.json"
 RECORDS = "stages"  # completion records: <job dir>/stages/<stage>.json
-
-T = TypeVar("T")
 
 
 class JobDirError(RuntimeError):
@@ -98,7 +96,7 @@ def fresh_stage_dir(out: Path, stage_dir: Path) -> Path:
     return stage_dir
 
 
-def reuse_or_build(
+def reuse_or_build[T](
     out: Path,
     name: str,
     target: Path,
@@ -157,7 +155,7 @@ def recorded_progress(out: Path, name: str, inputs: dict) -> Literal["finished",
     return "finished" if "finished" in saved else "started"
 
 
-def _reusable(record: Path, target: Path, inputs: dict, decode: Callable[[dict], T]) -> T | None:
+def _reusable[T](record: Path, target: Path, inputs: dict, decode: Callable[[dict], T]) -> T | None:
     try:
         saved = json.loads(record.read_text())
     except (OSError, ValueError):

@@ -539,6 +539,44 @@ def evaluate_policy(
     return {**overall, "unstable_episodes": count_unstable_episodes(log.read_text())}
 
 
+@dataclass(frozen=True)
+class EvalJob:
+    """One evaluation of :func:`evaluate_side_by_side`: ``checkpoint`` into ``eval_dir`` (log ``log``) with the env
+    flags ``env_args``; ``name`` labels its console lines."""
+
+    name: str
+    checkpoint: Path
+    eval_dir: Path
+    log: Path
+    env_args: Sequence[str] = ()
+
+
+def evaluate_side_by_side(jobs: Sequence[EvalJob], task: str, size: JobSize, *, episodes: int, seed: int) -> list[dict]:
+    """:func:`evaluate_policy` of every job (``episodes`` episodes of ``task`` at ``size``, eval seed ``seed``),
+    :data:`EVAL_WORKERS` at a time with one policy thread each (a lerobot-eval process steps its simulations on
+    one core); the results in the order of ``jobs``."""
+    side_by_side = EVAL_WORKERS > 1
+    with ThreadPoolExecutor(max_workers=EVAL_WORKERS) as pool:
+        futures = [
+            pool.submit(
+                evaluate_policy,
+                job.checkpoint,
+                task,
+                job.eval_dir,
+                job.log,
+                episodes=episodes,
+                batch_size=size.eval_batch_size,
+                seed=seed,
+                episode_length=size.episode_length,
+                env_args=job.env_args,
+                label=f"[{job.name}] " if side_by_side else "",
+                threads=1 if side_by_side else None,
+            )
+            for job in jobs
+        ]
+    return [future.result() for future in futures]
+
+
 def count_unstable_episodes(eval_log: str) -> int:
     """Episodes of a lerobot-eval log that ended with an unstable simulation.
 
@@ -605,27 +643,14 @@ def run_main_job(
         policy_args=[*size.policy_overrides, *([] if train_seed is None else [f"--seed={train_seed}"])],
     )
 
-    side_by_side = EVAL_WORKERS > 1
-    evaluations, eval_start = {}, time.perf_counter()
-    with ThreadPoolExecutor(max_workers=EVAL_WORKERS) as pool:
-        for name, env_args in EVAL_DISTRIBUTIONS:
-            log = out / "logs" / f"eval_{name}.log"
-            print(f"[4/4] evaluating {episodes} episodes, {name} objects (log: {log})", flush=True)
-            evaluations[name] = pool.submit(
-                evaluate_policy,
-                checkpoint,
-                task,
-                fresh_stage_dir(out, out / "eval" / name),
-                log,
-                episodes=episodes,
-                batch_size=size.eval_batch_size,
-                seed=seed,
-                episode_length=size.episode_length,
-                env_args=env_args,
-                label=f"[{name}] " if side_by_side else "",
-                threads=1 if side_by_side else None,
-            )
-    results = {name: future.result() for name, future in evaluations.items()}
+    eval_start = time.perf_counter()
+    jobs = []
+    for name, env_args in EVAL_DISTRIBUTIONS:
+        log = out / "logs" / f"eval_{name}.log"
+        print(f"[4/4] evaluating {episodes} episodes, {name} objects (log: {log})", flush=True)
+        jobs.append(EvalJob(name, checkpoint, fresh_stage_dir(out, out / "eval" / name), log, env_args))
+    evaluated = evaluate_side_by_side(jobs, task, size, episodes=episodes, seed=seed)
+    results = {job.name: result for job, result in zip(jobs, evaluated, strict=True)}
     eval_seconds = time.perf_counter() - eval_start
     latency = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
     return MainJobResult(data, checkpoint, training, results, eval_seconds, latency)
