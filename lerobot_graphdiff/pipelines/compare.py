@@ -40,6 +40,7 @@ from pathlib import Path
 
 from lerobot_graphdiff.evaluation.latency import checkpoint_chunk_latency_ms
 from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
+from lerobot_graphdiff.pipelines.checkpoints import checkpoint_step
 from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir, reuse_or_build
 from lerobot_graphdiff.pipelines.main_job import (
     EVAL_DISTRIBUTIONS,
@@ -51,11 +52,10 @@ from lerobot_graphdiff.pipelines.main_job import (
     PreparedData,
     evaluate_side_by_side,
     prepare_data,
-    run_frequencies,
     train_policy,
     train_stage,
     training_inputs,
-    training_paths,
+    training_log,
 )
 
 COMPARE_TASKS = ("Lift", "NutAssemblySquare")
@@ -92,6 +92,7 @@ class ComparisonRow:
     chunk_latency_ms: float
     checkpoint: str
     eval_dir: str
+    training: str = "trained"  # how train_stage made the checkpoint: "trained", "resumed from step N", "reused"
 
 
 def diffusion_policy_args(data: PreparedData, quick: bool, seed: int) -> list[str]:
@@ -151,6 +152,11 @@ def training_clock(log_text: str, log_freq: int) -> dict[int, float]:
     for line in log_text.splitlines():
         clock.feed(line)
     return clock.seconds
+
+
+def log_freq_of(pretrained_model: Path) -> int:
+    """The ``log_freq`` that the run which saved checkpoint ``pretrained_model`` logged at (its train config's)."""
+    return json.loads((pretrained_model / "train_config.json").read_text())["log_freq"]
 
 
 def steps_within(clock: dict[int, float], budget_s: float) -> int:
@@ -230,19 +236,32 @@ def run_comparison(
         return [f"--policy.scheduler_warmup_steps={warmup_within(run_steps, DiffusionConfig.scheduler_warmup_steps)}"]
 
     def timed_training(name: str, run_steps: int, policy_args: list[str], run_config: Path | None = None):
-        """Training run ``name``: its last checkpoint and its :class:`TrainingClock` seconds."""
-        checkpoint, _ = train_stage(
-            data, out, run_config, steps=run_steps, batch_size=size.batch_size, policy_args=policy_args, run=name
-        )
-        _, log_freq = run_frequencies(run_steps)
-        return checkpoint, training_clock(training_paths(out, name)[2].read_text(), log_freq)
+        """Training run ``name`` of ``run_steps`` with ``policy_args`` after lerobot-train JSON ``run_config`` (if
+        any): its last checkpoint, how ``train_stage`` made it, and its :class:`TrainingClock` seconds."""
 
-    print(f"[3/7] training {graph_name} for {steps} steps (log: {training_paths(out, policy)[2]})", flush=True)
-    graph_checkpoint, graph_clock = timed_training(
+        def clock_reaches(log: Path, checkpoint: Path) -> bool:  # a resumed log must be timed up to its checkpoint
+            return log.is_file() and checkpoint_step(checkpoint) in training_clock(
+                log.read_text(), log_freq_of(checkpoint / "pretrained_model")
+            )
+
+        checkpoint, how = train_stage(
+            data,
+            out,
+            run_config,
+            steps=run_steps,
+            batch_size=size.batch_size,
+            policy_args=policy_args,
+            run=name,
+            can_resume=clock_reaches,
+        )
+        return checkpoint, how, training_clock(training_log(out, name).read_text(), log_freq_of(checkpoint))
+
+    print(f"[3/7] training {graph_name} for {steps} steps (log: {training_log(out, policy)})", flush=True)
+    graph_checkpoint, graph_how, graph_clock = timed_training(
         policy, steps, [*size.policy_overrides, *warmup(None)], run_config=config
     )
     graph_seconds = graph_clock[steps]
-    runs = [(graph_name, "reference", steps, graph_checkpoint, graph_seconds, policy)]
+    runs = [(graph_name, "reference", steps, graph_checkpoint, graph_seconds, policy, graph_how)]
 
     timing_steps, timing_log_freq = QUICK_TIMING if quick else TIMING
     timing_log = logs / "train_diffusion_timing.log"
@@ -278,36 +297,46 @@ def run_comparison(
 
     print(
         f"[5/7] training diffusion for {same_time_steps} steps, what fits in {graph_name}'s "
-        f"{_duration(graph_seconds)} (log: {training_paths(out, 'diffusion_equal_time')[2]})",
+        f"{_duration(graph_seconds)} (log: {training_log(out, 'diffusion_equal_time')})",
         flush=True,
     )
-    checkpoint, clock = timed_training(
+    checkpoint, how, clock = timed_training(
         "diffusion_equal_time", same_time_steps, [*diffusion_args, *warmup(same_time_steps)]
     )
     runs.append(
-        ("Diffusion", "equal wall-clock", same_time_steps, checkpoint, clock[same_time_steps], "diffusion_equal_time")
+        (
+            "Diffusion",
+            "equal wall-clock",
+            same_time_steps,
+            checkpoint,
+            clock[same_time_steps],
+            "diffusion_equal_time",
+            how,
+        )
     )
 
     if diffusion_steps:
         label = "equal steps" if diffusion_steps == steps else f"{diffusion_steps} steps (as many as fit)"
-        log = training_paths(out, "diffusion_equal_steps")[2]
+        log = training_log(out, "diffusion_equal_steps")
         print(f"[6/7] training diffusion for {diffusion_steps} steps (log: {log})", flush=True)
-        checkpoint, clock = timed_training(
+        checkpoint, how, clock = timed_training(
             "diffusion_equal_steps", diffusion_steps, [*diffusion_args, *warmup(diffusion_steps)]
         )
-        runs.append(("Diffusion", label, diffusion_steps, checkpoint, clock[diffusion_steps], "diffusion_equal_steps"))
+        runs.append(
+            ("Diffusion", label, diffusion_steps, checkpoint, clock[diffusion_steps], "diffusion_equal_steps", how)
+        )
     else:
         print("[6/7] no equal-steps diffusion run (--diffusion-steps 0)", flush=True)
 
     print(f"[7/7] evaluating {episodes} seeded episodes per policy (seed {seed}, randomised objects)", flush=True)
     fresh_stage_dir(out, out / "eval")
     jobs = []
-    for shown, comparison, _, checkpoint, _, name in runs:
+    for shown, comparison, _, checkpoint, _, name, _ in runs:
         print(f"  {shown} ({comparison}): log {logs / f'eval_{name}.log'}", flush=True)
         jobs.append(EvalJob(name, checkpoint, out / "eval" / name, logs / f"eval_{name}.log", RANDOMISED_OBJECTS))
     evaluated = evaluate_side_by_side(jobs, task, size, episodes=episodes, seed=seed)
     rows, latencies = [], {}
-    for (shown, comparison, train_steps, checkpoint, seconds, name), info in zip(runs, evaluated, strict=True):
+    for (shown, comparison, train_steps, checkpoint, seconds, name, how), info in zip(runs, evaluated, strict=True):
         if shown not in latencies:  # the chunk latency depends on the architecture, not the weights
             latencies[shown] = checkpoint_chunk_latency_ms(checkpoint, overrides=EVAL_SAMPLER)
         rows.append(
@@ -321,6 +350,7 @@ def run_comparison(
                 latencies[shown],
                 str(checkpoint),
                 str(out / "eval" / name),
+                how,
             )
         )
 

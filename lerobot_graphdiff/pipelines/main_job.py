@@ -427,6 +427,11 @@ def training_paths(out: Path, run: str | None = None) -> tuple[str, Path, Path]:
     return stage, out / stage, out / "logs" / f"{stage}.log"
 
 
+def training_log(out: Path, run: str | None = None) -> Path:
+    """The log of training run ``run`` of the job in ``out`` (:func:`training_paths`)."""
+    return training_paths(out, run)[2]
+
+
 def train_stage(
     data: PreparedData,
     out: Path,
@@ -436,6 +441,7 @@ def train_stage(
     batch_size: int,
     policy_args: Sequence[str] = (),
     run: str | None = None,
+    can_resume: Callable[[Path, Path], bool] | None = None,
 ) -> tuple[Path, str]:
     """Training run ``run`` of the job in ``out`` (directory and log: :func:`training_paths`): :func:`train_policy`
     with lerobot-train JSON ``config`` (None: the policy from ``policy_args`` alone) and ``policy_args`` (flags
@@ -445,8 +451,12 @@ def train_stage(
     - ``"reused"``: an earlier run of the job with the same inputs (:func:`training_inputs`) finished it;
     - ``"resumed from step N"``: such a run stopped after its step-N checkpoint, and ``graphdiff-train --resume``
       went on from there (exactly as if it had not stopped, see :mod:`lerobot_graphdiff.training.train`),
-      appending to the log after a :data:`RESUMED_AT` line;
+      appending to the log after a :data:`RESUMED_AT` line, unless ``can_resume(log, checkpoint)`` (the step-N
+      checkpoint's folder) says that the log cannot go on from there (e.g. it ends before step N): then it trains
+      from scratch;
     - ``"trained"``: from scratch, in an emptied train dir.
+
+    The checkpoints are those of :func:`run_frequencies` (10, or 11 where ``steps`` is not a multiple of 10).
     """
     stage, train_dir, log = training_paths(out, run)
     inputs = training_inputs(data, config, policy_args, steps, batch_size)
@@ -456,7 +466,11 @@ def train_stage(
         print(f"  reused {final} (an earlier run of the job trained it with the same inputs)", flush=True)
         return final, "reused"
 
-    if progress == "started" and last is not None:
+    resumable = progress == "started" and last is not None
+    if resumable and can_resume is not None and not can_resume(log, last):
+        print(f"  training from scratch: {log} does not go on from the step-{checkpoint_step(last)} checkpoint")
+        resumable = False
+    if resumable:
         drop_unfinished_checkpoints(train_dir)
         step = checkpoint_step(last)
         print(f"  resuming at step {step}: an earlier run with the same inputs stopped there", flush=True)
@@ -633,7 +647,7 @@ def run_main_job(
     :data:`EVAL_DISTRIBUTIONS` (eval seed ``seed``), and its chunk latency."""
     data = prepare_data(task, num_demos, out)
 
-    print(f"[3/4] training {POLICIES[policy]} for {steps} steps (log: {out / 'logs' / 'train.log'})", flush=True)
+    print(f"[3/4] training {POLICIES[policy]} for {steps} steps (log: {training_log(out)})", flush=True)
     checkpoint, training = train_stage(
         data,
         out,

@@ -23,7 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--policy", choices=tuple(POLICIES), default="graphddpm", help="the graph policy diffusion is compared with"
     )
-    parser.add_argument("--output-dir", type=Path, default=None, help="default: outputs/compare/<task>")
+    parser.add_argument("--output-dir", type=Path, default=None, help="default: outputs/compare/<task>_<policy>")
     parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes; the numbers mean nothing")
     parser.add_argument(
         "--config",
@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     episodes = args.eval_episodes or size.eval_episodes
     config = resolve_config(parser, args.config, args.policy, args.task)
     steps = args.train_steps or size.steps_for(config)
-    out_arg = args.output_dir or Path("outputs/compare") / args.task.lower()
+    # one default directory per task and policy: the equal-wall-clock run is sized from the graph policy's time
+    out_arg = args.output_dir or Path("outputs/compare") / f"{args.task.lower()}_{args.policy}"
     out = open_output_dir(parser, out_arg, "graphdiff-compare", args.force)
     start = time.perf_counter()
 

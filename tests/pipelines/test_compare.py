@@ -40,6 +40,9 @@ def test_a_resumed_log_is_timed_as_if_the_run_had_not_stopped():
     resumed = [window.format(3.0), window.format(4.0)]
     log = "\n".join([*stopped, "", f"{RESUMED_AT}2", "$ graphdiff-train --resume=true", *resumed])
     assert training_clock(log, log_freq=1) == pytest.approx({1: 1.0, 2: 3.0, 3: 6.0, 4: 10.0})
+    # stopped right after its checkpoint, then again at the same one: each step counted once
+    nothing_past = "\n".join([*stopped[:2], f"{RESUMED_AT}2", *resumed[:1], f"{RESUMED_AT}2", *resumed])
+    assert training_clock(nothing_past, log_freq=1) == pytest.approx({1: 1.0, 2: 3.0, 3: 6.0, 4: 10.0})
     with pytest.raises(ValueError, match="resumes at step 5"):
         training_clock("\n".join([*stopped, f"{RESUMED_AT}5"]), log_freq=1)
 

@@ -14,10 +14,12 @@ import pytest
 
 from lerobot_graphdiff.graph.spec import TASKS
 from lerobot_graphdiff.pipelines import main_job
+from lerobot_graphdiff.pipelines.compare import training_clock
 from lerobot_graphdiff.pipelines.job_dirs import open_job_dir, record_path
 from lerobot_graphdiff.pipelines.main_job import (
     FULL,
     QUICK,
+    RESUMED_AT,
     PreparedData,
     choose_config,
     count_unstable_episodes,
@@ -218,6 +220,9 @@ def test_a_stopped_training_resumes_at_its_last_checkpoint_and_a_finished_one_is
     assert "--resume=true" in resumed_log.split("\n$ ")[1].splitlines()[0]
     resumed = _step_losses(resumed_log.split("\n$ ")[1])
     assert resumed == {step: loss for step, loss in uninterrupted.items() if step > 3}
+    # the line graphdiff-compare's clock restarts at: every step timed once
+    assert f"{RESUMED_AT}3" in resumed_log.splitlines()
+    assert sorted(training_clock(resumed_log, log_freq=1)) == [1, 2, 3, 4, 5, 6]
     assert sorted(p.name for p in checkpoints.iterdir()) == ["000006", "last"]
     assert (checkpoints / "last").resolve().name == "000006" and (final / "model.safetensors").is_file()
 
@@ -257,3 +262,38 @@ def test_every_checkpoint_and_the_last_step_end_a_log_window(steps, expected):
     save_freq, log_freq = run_frequencies(steps)
     assert (save_freq, log_freq) == expected
     assert save_freq % log_freq == 0 and steps % log_freq == 0
+
+
+@pytest.mark.parametrize("log_goes_on", [True, False])
+def test_a_stopped_training_whose_log_cannot_go_on_trains_from_scratch(tmp_path, monkeypatch, log_goes_on):
+    """``can_resume`` sees the log and the checkpoint it would resume from; where it says no, the run starts over
+    instead of resuming (graphdiff-compare: a log cut short before the checkpoint cannot be timed)."""
+    from lerobot_graphdiff.pipelines.job_dirs import start_record
+
+    out = open_job_dir(tmp_path / "job", "graphdiff-main")
+    demo_file = tmp_path / "demos.hdf5"
+    demo_file.write_bytes(b"demos")
+    data = PreparedData("Lift", demo_file, tmp_path / "dataset", "local/lift", [0, 1], None, None)
+    config = default_config("graphddpm", "Lift")
+    inputs = main_job.training_inputs(data, config, [], 6, 4)
+    checkpoints = out / "train" / "checkpoints"
+    (checkpoints / "000003" / "pretrained_model").mkdir(parents=True)
+    (checkpoints / "000003" / "pretrained_model" / "train_config.json").write_text("{}")
+    (checkpoints / "000003" / "training_state").mkdir()
+    (checkpoints / "last").symlink_to("000003")
+    start_record(out, "train", inputs)
+    calls, seen = [], []
+    monkeypatch.setattr(main_job, "run_stage", lambda cmd, log, **kwargs: calls.append(("resume", cmd)))
+    monkeypatch.setattr(main_job, "train_policy", lambda *args, **kwargs: calls.append(("fresh", kwargs)))
+
+    def can_resume(log, checkpoint):
+        seen.append((log, checkpoint.name))
+        return log_goes_on
+
+    _, how = train_stage(data, out, config, steps=6, batch_size=4, can_resume=can_resume)
+    assert seen == [(out / "logs" / "train.log", "000003")]
+    if log_goes_on:
+        assert how == "resumed from step 3" and calls[0][0] == "resume" and "--resume=true" in calls[0][1]
+    else:
+        assert how == "trained" and [kind for kind, _ in calls] == ["fresh"]
+        assert not (checkpoints / "000003").exists()  # the stale run is gone
