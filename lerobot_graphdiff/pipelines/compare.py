@@ -235,9 +235,14 @@ def run_comparison(
             return []
         return [f"--policy.scheduler_warmup_steps={warmup_within(run_steps, DiffusionConfig.scheduler_warmup_steps)}"]
 
-    def timed_training(name: str, run_steps: int, policy_args: list[str], run_config: Path | None = None):
+    runs = []  # (policy shown, comparison, steps, checkpoint, training seconds, run name, how it was made)
+
+    def timed_training(
+        shown: str, comparison: str, name: str, run_steps: int, policy_args: list[str], run_config: Path | None = None
+    ) -> float:
         """Training run ``name`` of ``run_steps`` with ``policy_args`` after lerobot-train JSON ``run_config`` (if
-        any): its last checkpoint, how ``train_stage`` made it, and its :class:`TrainingClock` seconds."""
+        any), added to ``runs`` as policy ``shown``'s ``comparison`` row; returns its :class:`TrainingClock`
+        seconds."""
 
         def clock_reaches(log: Path, checkpoint: Path) -> bool:  # a resumed log must be timed up to its checkpoint
             return log.is_file() and checkpoint_step(checkpoint) in training_clock(
@@ -254,14 +259,14 @@ def run_comparison(
             run=name,
             can_resume=clock_reaches,
         )
-        return checkpoint, how, training_clock(training_log(out, name).read_text(), log_freq_of(checkpoint))
+        seconds = training_clock(training_log(out, name).read_text(), log_freq_of(checkpoint))[run_steps]
+        runs.append((shown, comparison, run_steps, checkpoint, seconds, name, how))
+        return seconds
 
     print(f"[3/7] training {graph_name} for {steps} steps (log: {training_log(out, policy)})", flush=True)
-    graph_checkpoint, graph_how, graph_clock = timed_training(
-        policy, steps, [*size.policy_overrides, *warmup(None)], run_config=config
+    graph_seconds = timed_training(
+        graph_name, "reference", policy, steps, [*size.policy_overrides, *warmup(None)], run_config=config
     )
-    graph_seconds = graph_clock[steps]
-    runs = [(graph_name, "reference", steps, graph_checkpoint, graph_seconds, policy, graph_how)]
 
     timing_steps, timing_log_freq = QUICK_TIMING if quick else TIMING
     timing_log = logs / "train_diffusion_timing.log"
@@ -300,30 +305,20 @@ def run_comparison(
         f"{_duration(graph_seconds)} (log: {training_log(out, 'diffusion_equal_time')})",
         flush=True,
     )
-    checkpoint, how, clock = timed_training(
-        "diffusion_equal_time", same_time_steps, [*diffusion_args, *warmup(same_time_steps)]
-    )
-    runs.append(
-        (
-            "Diffusion",
-            "equal wall-clock",
-            same_time_steps,
-            checkpoint,
-            clock[same_time_steps],
-            "diffusion_equal_time",
-            how,
-        )
+    timed_training(
+        "Diffusion",
+        "equal wall-clock",
+        "diffusion_equal_time",
+        same_time_steps,
+        [*diffusion_args, *warmup(same_time_steps)],
     )
 
     if diffusion_steps:
         label = "equal steps" if diffusion_steps == steps else f"{diffusion_steps} steps (as many as fit)"
         log = training_log(out, "diffusion_equal_steps")
         print(f"[6/7] training diffusion for {diffusion_steps} steps (log: {log})", flush=True)
-        checkpoint, how, clock = timed_training(
-            "diffusion_equal_steps", diffusion_steps, [*diffusion_args, *warmup(diffusion_steps)]
-        )
-        runs.append(
-            ("Diffusion", label, diffusion_steps, checkpoint, clock[diffusion_steps], "diffusion_equal_steps", how)
+        timed_training(
+            "Diffusion", label, "diffusion_equal_steps", diffusion_steps, [*diffusion_args, *warmup(diffusion_steps)]
         )
     else:
         print("[6/7] no equal-steps diffusion run (--diffusion-steps 0)", flush=True)
