@@ -36,8 +36,10 @@ main: setup
 quick: setup
 	$(VENV)/bin/graphdiff-main --output-dir outputs/quick --quick
 
+# One pytest worker per core, each test file on one worker (its module fixtures are built once); conftest.py gives
+# each worker one thread so that N workers do not oversubscribe N cores.
 test: setup
-	$(VENV)/bin/python -m pytest -q -ra --durations=15
+	$(VENV)/bin/python -m pytest -q -ra --durations=15 -n auto --dist loadfile
 
 clean:
 	rm -rf outputs

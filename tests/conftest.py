@@ -11,6 +11,10 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+if "PYTEST_XDIST_WORKER" in os.environ:
+    # `make test` runs one worker per core: a thread each (inherited by the CLIs the tests start) keeps N workers'
+    # OpenMP pools from oversubscribing N cores.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 LIFT_DEMOS = 6  # 5 train + 1 valid with the 90/10 split
 

@@ -6,8 +6,6 @@ import torch
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.nn import EGCL, GraphStructure, MessageGeometry
 
-torch.set_num_threads(2)
-
 
 def _random_orthogonal(reflect: bool, generator: torch.Generator) -> torch.Tensor:
     q, r = torch.linalg.qr(torch.randn(3, 3, generator=generator, dtype=torch.float64))

@@ -14,8 +14,6 @@ from lerobot_graphdiff.nn import (
     sinusoidal_embedding,
 )
 
-torch.set_num_threads(2)
-
 
 def _encoder(spec):
     torch.manual_seed(0)

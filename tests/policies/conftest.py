@@ -25,8 +25,6 @@ from lerobot_graphdiff.graph.scene import SceneGraphReader
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.sim.make import CONTROL_FREQ, make_task_env
 
-torch.set_num_threads(2)
-
 
 def build_random_sim_dataset(root, task="Lift", episodes=3, steps=30, seed=0) -> LeRobotDataset:
     """A real dataset of ``task``: sim readings under smoothed random joint-velocity actions."""
