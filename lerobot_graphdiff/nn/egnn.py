@@ -81,26 +81,35 @@ class EGCL(nn.Module):
             nn.init.xavier_uniform_(last.weight, gain=0.001)
             self.coord_mlp = nn.Sequential(nn.Linear(hidden_dim, hidden_dim), nn.SiLU(), last)
 
-    def forward(self, h: Tensor, x: Tensor, edge_attr: Tensor, graph: GraphStructure) -> tuple[Tensor, Tensor]:
-        """h (B, N, D) invariant features, x (B, N, C, 3) coordinates, edge_attr (E, De) or (B, E, De).
+    def forward(
+        self, h: Tensor, x: Tensor, edge_attr: Tensor, graph: GraphStructure, copies: int = 1
+    ) -> tuple[Tensor, Tensor]:
+        """h (B * copies, N, D) invariant features, x (B, N, C, 3) coordinates, edge_attr (E, De) or (B * copies, E, De).
 
+        Each run of ``copies`` consecutive graphs of ``h`` shares one graph's coordinates (ARGG's generation steps of
+        one sample differ in their features only), so the geometric message terms are computed once per run.
         Returns the updated (h, x); x is returned unchanged when ``update_coords`` is False.
         """
         if x.shape[-2] != self.num_coord_channels:
             raise ValueError(
                 f"EGCL built for {self.num_coord_channels} coordinate channels, got x of shape {tuple(x.shape)}"
             )
+        if h.shape[0] != x.shape[0] * copies:
+            raise ValueError(f"h holds {h.shape[0]} graphs, x {x.shape[0]} x {copies} copies")
+        if copies > 1 and self.update_coords:
+            raise ValueError("copies share their coordinates, so the layer cannot update them")
         relative = graph.relative(x)  # (B, E, C, 3): x_i - x_j
         squared_distance = relative.pow(2).sum(-1)  # (B, E, C)
+        geometric = self.message_distance(squared_distance)
+        if self.message_direction is not None:
+            geometric = geometric + self.message_direction(relative.flatten(-2))
         pre = (
             graph.at_targets(self.message_target(h))
             + graph.at_sources(self.message_source(h))
-            + self.message_distance(squared_distance)
             + self.message_edge(edge_attr)
         )
-        if self.message_direction is not None:
-            pre = pre + self.message_direction(relative.flatten(-2))
-        messages = self.message_mlp(pre)  # (B, E, D)
+        pre = (pre.unflatten(0, (-1, copies)) + geometric.unsqueeze(1)).flatten(0, 1)
+        messages = self.message_mlp(pre)  # (B * copies, E, D)
         aggregated = graph.aggregate(messages)
         h = graph.mask_nodes(h + self.node_mlp(torch.cat([h, aggregated], dim=-1)))
         if self.update_coords:

@@ -113,3 +113,30 @@ def test_edge_directions_keep_translation_invariance_and_tell_mirror_images_apar
     h_t, x_t = directed(h, x + shift, edge_attr, graph)
     torch.testing.assert_close(h_t, h_out, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(x_t, x_out + shift, rtol=1e-9, atol=1e-9)
+
+
+def test_copies_sharing_coordinates_equal_the_repeated_coordinates():
+    """``copies=S``: S consecutive feature graphs per coordinate set give what repeating the coordinates S times
+    gives, gradients included, and a coordinate-updating layer refuses shared coordinates."""
+    g = torch.Generator().manual_seed(2)
+    spec = get_task_spec("TwoArmTransport")
+    graph = GraphStructure(torch.as_tensor(spec.edge_index), spec.num_nodes)
+    layer = EGCL(16, 4, num_coord_channels=2, update_coords=False, geometry=MessageGeometry()).double()
+    copies = 3
+    h = torch.randn(2 * copies, spec.num_nodes, 16, generator=g, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(2, spec.num_nodes, 2, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    edge_attr = torch.randn(graph.edge_index.shape[1], 4, generator=g, dtype=torch.float64)
+    shared, _ = layer(h, x, edge_attr, graph, copies=copies)
+    repeated, _ = layer(h, x.repeat_interleave(copies, 0), edge_attr, graph)
+    torch.testing.assert_close(shared, repeated, rtol=1e-12, atol=1e-12)
+    weights = torch.randn(shared.shape, generator=g, dtype=torch.float64)
+    shared_grads = torch.autograd.grad((shared * weights).sum(), (h, x))
+    repeated_grads = torch.autograd.grad((repeated * weights).sum(), (h, x))
+    for a, b in zip(shared_grads, repeated_grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    assert x.grad is None and shared_grads[1].abs().max() > 0
+    with pytest.raises(ValueError, match="graphs"):
+        layer(h, x, edge_attr, graph, copies=2)
+    updating = EGCL(16, 4, num_coord_channels=2, update_coords=True).double()
+    with pytest.raises(ValueError, match="cannot update"):
+        updating(h, x, edge_attr, graph, copies=copies)

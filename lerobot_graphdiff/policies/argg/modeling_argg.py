@@ -14,6 +14,7 @@ generator passes.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from lerobot_graphdiff.graph.features import ACTION, ACTION_IS_PAD
@@ -67,18 +68,27 @@ class NodeGenerator(nn.Module):
         values: Tensor,
         visible: Tensor,
         roles: Tensor,
-        encoding: GraphEncoding,
+        nodes: Tensor,
+        coords: Tensor,
         film: FiLM,
         edge_type: Tensor,
         graph: GraphStructure,
     ) -> Tensor:
-        """values / visible (G, N, H), roles (G, N) or (N,), encoding and film of the G graphs."""
-        inputs = torch.cat([values * visible, visible.to(values.dtype), encoding.nodes], dim=-1)
-        h = self.input_mlp(inputs) + self.role_embedding(roles)
+        """G = B x S step graphs, S consecutive ones per sample: values / visible (G, N, H), roles (G, N) and FiLM
+        of the G graphs; the B samples' node encodings (B, N, D) and coordinates (B, N, C, 3)."""
+        copies = values.shape[0] // coords.shape[0]
+        # The input MLP's first layer on [values * visible, visible, nodes], with the encoding's term computed
+        # once per sample rather than once per step graph.
+        first = self.input_mlp[0]
+        split = 2 * values.shape[-1]
+        trajectory = torch.cat([values * visible, visible.to(values.dtype)], dim=-1)
+        pre = F.linear(trajectory, first.weight[:, :split], first.bias).unflatten(0, (-1, copies))
+        pre = pre + F.linear(nodes, first.weight[:, split:]).unsqueeze(1)
+        h = self.input_mlp[1:](pre.flatten(0, 1)) + self.role_embedding(roles)
         edge_attr = self.edge_type_embedding(edge_type)
         for index, (layer, context) in enumerate(zip(self.layers, self.global_context, strict=True)):
             h = apply_film(h, *film.layer(index))
-            h, _ = layer(context(h, graph), encoding.coords, edge_attr, graph)
+            h, _ = layer(context(h, graph), coords, edge_attr, graph, copies=copies)
         return h
 
 
@@ -183,16 +193,12 @@ class ARGGNetwork(nn.Module):
         if known is not None:
             visible = visible | (query.view(1, s, n, 1) & known.view(b, 1, 1, h))
         graphs = b * s
-        step_encoding = GraphEncoding(
-            nodes=encoding.nodes.repeat_interleave(s, 0),
-            coords=encoding.coords.repeat_interleave(s, 0),
-            graph=encoding.graph.repeat_interleave(s, 0),
-        )
         embeddings = self.generator(
             values.repeat_interleave(s, 0),
             visible.reshape(graphs, n, h),
             roles.repeat(b, 1),
-            step_encoding,
+            encoding.nodes,
+            encoding.coords,
             film.repeat_interleave(s),
             self.topology.edge_type,
             graph,
