@@ -12,7 +12,11 @@ same sampler (DDIM-10), two evaluations side by side on two cores:
 
 - **equal training wall-clock**: diffusion trained for the steps that fit in the graph policy's training time, as
   a run of its own (its cosine LR schedule ends there, its warm-up is at most a tenth of it), not a checkpoint of
-  a longer run. The step count comes from a short timing run of diffusion (:func:`steps_within`);
+  a longer run. The budget is the time the graph policy's steps take at the per-step costs of the two policies
+  timed back to back, in two short timing runs one after the other (:func:`seconds_for`, :func:`steps_within`):
+  this machine's speed drifts by 1.5x within hours, so a budget taken from the graph policy's own run (hours or
+  days before) would be measured at another speed than diffusion's. The graph run's own training time is reported
+  beside it;
 - **equal training steps**: diffusion trained for the graph policy's step count, or for ``diffusion_steps`` where
   that many do not fit (the row then says how many it got).
 
@@ -75,8 +79,9 @@ QUICK_DIFFUSION_NET = ("--policy.down_dims=[16,32,64]", "--policy.diffusion_step
 _UPDATE_S = re.compile(r"updt_s:([\d.]+)")
 _DATA_S = re.compile(r"data_s:([\d.]+)")
 _RESUMED = re.compile(rf"^{re.escape(RESUMED_AT)}(\d+)$")
-# The diffusion timing run, (steps, log_freq): several windows after the first, start-up-heavy one.
-TIMING, QUICK_TIMING = (60, 10), (4, 1)
+# The timing runs, (steps, log_freq): several windows after the first, start-up-heavy one; about a minute each.
+TIMING = {"graph": (300, 50), "diffusion": (60, 10)}
+QUICK_TIMING = (4, 1)
 
 
 @dataclass
@@ -159,15 +164,32 @@ def log_freq_of(pretrained_model: Path) -> int:
     return json.loads((pretrained_model / "train_config.json").read_text())["log_freq"]
 
 
-def steps_within(clock: dict[int, float], budget_s: float) -> int:
-    """Training steps that a run timed by ``clock`` (a :class:`TrainingClock` of a short run of the same policy)
-    completes within ``budget_s``: its first logged window as measured (start-up included), every later step at
-    the mean rate of its later windows (at least 1 step)."""
+def _first_window_and_rate(clock: dict[int, float]) -> tuple[int, float]:
+    """A timing run's first logged step and its seconds per step after that window (the first one's own mean rate
+    where it logged one window only)."""
     steps = sorted(clock)
     first = steps[0]
+    if len(steps) == 1:
+        return first, clock[first] / first
+    return first, (clock[steps[-1]] - clock[first]) / (steps[-1] - first)
+
+
+def seconds_for(clock: dict[int, float], steps: int) -> float:
+    """Training seconds that a run of ``steps`` takes at the speed of ``clock`` (a :class:`TrainingClock` of a
+    short run of the same policy): its first logged window as measured (start-up included), every later step at
+    the mean rate of its later windows."""
+    first, rate = _first_window_and_rate(clock)
+    if steps <= first:
+        return clock[first] * steps / first
+    return clock[first] + (steps - first) * rate
+
+
+def steps_within(clock: dict[int, float], budget_s: float) -> int:
+    """Training steps that a run timed by ``clock`` completes within ``budget_s`` (at least 1): the inverse of
+    :func:`seconds_for`."""
+    first, rate = _first_window_and_rate(clock)
     if budget_s <= clock[first]:
         return max(1, int(first * budget_s / clock[first]))
-    rate = (clock[steps[-1]] - clock[first]) / (steps[-1] - first) if len(steps) > 1 else clock[first] / first
     return first + int((budget_s - clock[first]) / rate)
 
 
@@ -268,41 +290,58 @@ def run_comparison(
         graph_name, "reference", policy, steps, [*size.policy_overrides, *warmup(None)], run_config=config
     )
 
-    timing_steps, timing_log_freq = QUICK_TIMING if quick else TIMING
-    timing_log = logs / "train_diffusion_timing.log"
-    print(f"[4/7] timing diffusion over {timing_steps} steps (log: {timing_log})", flush=True)
-    timing_args = [*diffusion_args, *warmup(timing_steps), "--save_checkpoint=false"]
+    # kind -> ((steps, log_freq), lerobot-train JSON config or None, flags after it)
+    timings = {
+        "graph": (QUICK_TIMING if quick else TIMING["graph"], config, list(size.policy_overrides)),
+        "diffusion": (QUICK_TIMING if quick else TIMING["diffusion"], None, diffusion_args),
+    }
+    timing_logs = {kind: logs / f"train_{kind}_timing.log" for kind in timings}
 
-    def time_diffusion(partial: Path) -> dict:
-        train_policy(
-            data,
-            partial,
-            timing_log,
-            steps=timing_steps,
-            batch_size=size.batch_size,
-            policy_args=timing_args,
-            log_freq=timing_log_freq,
-        )
-        partial.mkdir(exist_ok=True)  # the run saves nothing: the folder stands for the finished stage
-        return {"seconds": training_clock(timing_log.read_text(), timing_log_freq)}
+    def timing_args(kind: str) -> list[str]:
+        (timing_steps, _), run_config, args = timings[kind]
+        return [*([] if run_config is None else [f"--config_path={run_config}"]), *args, *warmup(timing_steps)]
 
-    timing_clock, reused = reuse_or_build(
+    def time_both(partial: Path) -> dict:
+        partial.mkdir()
+        clocks = {}
+        for kind, ((timing_steps, timing_log_freq), _, _) in timings.items():
+            train_policy(
+                data,
+                partial / kind,
+                timing_logs[kind],
+                steps=timing_steps,
+                batch_size=size.batch_size,
+                policy_args=[*timing_args(kind), "--save_checkpoint=false"],
+                log_freq=timing_log_freq,
+            )
+            clocks[kind] = training_clock(timing_logs[kind].read_text(), timing_log_freq)
+        return clocks
+
+    print(
+        f"[4/7] timing {graph_name} and diffusion back to back (logs: {timing_logs['graph']}, {timing_logs['diffusion']})"
+    )
+    clocks, reused = reuse_or_build(
         out,
-        "diffusion_timing",
-        out / "train_diffusion_timing",
-        training_inputs(data, None, timing_args, timing_steps, size.batch_size),
-        time_diffusion,
-        lambda result: {int(step): float(seconds) for step, seconds in result["seconds"].items()},
+        "timing",
+        out / "train_timing",
+        {
+            kind: training_inputs(data, run_config, timing_args(kind), timing_steps, size.batch_size)
+            for kind, ((timing_steps, _), run_config, _) in timings.items()
+        },
+        time_both,
+        lambda result: {kind: {int(s): float(t) for s, t in result[kind].items()} for kind in timings},
     )
     if reused:
-        print("  reused the timing of an earlier run with the same inputs", flush=True)
-    same_time_steps = steps_within(timing_clock, graph_seconds)
+        print("  reused the timings of an earlier run with the same inputs", flush=True)
+    budget_s = seconds_for(clocks["graph"], steps)
+    same_time_steps = steps_within(clocks["diffusion"], budget_s)
     if same_time_steps >= 20 * 20:  # whole log windows of 5 % (run_frequencies); the budget is kept within 5 %
         same_time_steps -= same_time_steps % 20
 
     print(
-        f"[5/7] training diffusion for {same_time_steps} steps, what fits in {graph_name}'s "
-        f"{_duration(graph_seconds)} (log: {training_log(out, 'diffusion_equal_time')})",
+        f"[5/7] training diffusion for {same_time_steps} steps, what fits in {graph_name}'s {steps} steps at the "
+        f"speeds timed back to back: {_duration(budget_s)} (its own run: {_duration(graph_seconds)}; log: "
+        f"{training_log(out, 'diffusion_equal_time')})",
         flush=True,
     )
     timed_training(
@@ -360,7 +399,15 @@ def run_comparison(
         "eval_seed": seed,
         "eval_sampler": EVAL_SAMPLER,
         "eval_objects": "randomised",
-        "diffusion_timing": {"steps": timing_steps, "seconds": timing_clock[timing_steps]},
+        "timing": {
+            kind: {
+                "steps": max(clock),
+                "seconds": clock[max(clock)],
+                "seconds_per_step": _first_window_and_rate(clock)[1],
+            }
+            for kind, clock in clocks.items()
+        },
+        "equal_time_budget_s": budget_s,
         "train_time": "sum over log windows of log_freq * (updt_s + data_s) from the lerobot-train log",
         "dataset": str(data.dataset_root),
         "rows": [asdict(row) for row in rows],

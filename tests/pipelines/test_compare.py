@@ -12,6 +12,7 @@ from lerobot_graphdiff.pipelines.compare import (
     ComparisonRow,
     TrainingClock,
     format_table,
+    seconds_for,
     steps_within,
     training_clock,
     warmup_within,
@@ -54,6 +55,15 @@ def test_steps_within_extrapolates_the_steady_rate_after_the_first_window():
     assert steps_within(clock, budget_s=15.0) == 5  # within the first window: its own mean rate
     assert steps_within(clock, budget_s=0.1) == 1
     assert steps_within({4: 8.0}, budget_s=20.0) == 10  # one window only: its mean rate
+
+
+def test_seconds_for_is_the_time_that_steps_within_inverts():
+    clock = {10: 30.0, 20: 40.0, 30: 50.0}
+    assert seconds_for(clock, 30) == pytest.approx(50.0)
+    assert seconds_for(clock, 1010) == pytest.approx(1030.0)
+    assert seconds_for(clock, 5) == pytest.approx(15.0)
+    for steps in (3, 10, 57, 4000):
+        assert steps_within(clock, seconds_for(clock, steps) + 1e-9) == steps
 
 
 def test_a_timed_run_of_the_predicted_steps_fits_the_budget():
@@ -117,16 +127,23 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock_and_a_
         assert 0.0 <= row["success_pc"] <= 100.0 and row["chunk_latency_ms"] > 0
         assert 0 <= row["unstable_episodes"] <= 2
 
-    # The times are the train logs' own, and the equal-wall-clock run is sized from its own timing run.
+    # The times are the train logs' own, and the equal-wall-clock run is sized by the two policies' timing runs:
+    # diffusion gets the steps that fit in the time the graph policy's 4 steps take at the graph's timed speed.
     def seconds(name: str, steps: int) -> float:
         log = (out / "logs" / f"train_{name}.log").read_text()
         return training_clock(log, log_freq=1)[steps]
 
     assert graph["train_seconds"] == pytest.approx(seconds("argg", 4))
     assert same_steps["train_seconds"] == pytest.approx(seconds("diffusion_equal_steps", 4))
-    timing = training_clock((out / "logs" / "train_diffusion_timing.log").read_text(), log_freq=1)
-    assert summary["diffusion_timing"] == {"steps": 4, "seconds": pytest.approx(timing[4])}
-    assert same_time["train_steps"] == steps_within(timing, graph["train_seconds"])
+    timing = {
+        kind: training_clock((out / "logs" / f"train_{kind}_timing.log").read_text(), log_freq=1)
+        for kind in ("graph", "diffusion")
+    }
+    for kind, clock in timing.items():
+        assert summary["timing"][kind]["steps"] == 4
+        assert summary["timing"][kind]["seconds"] == pytest.approx(clock[4])
+    assert summary["equal_time_budget_s"] == pytest.approx(seconds_for(timing["graph"], 4))
+    assert same_time["train_steps"] == steps_within(timing["diffusion"], summary["equal_time_budget_s"])
     assert same_time["train_seconds"] == pytest.approx(seconds("diffusion_equal_time", same_time["train_steps"]))
     # Its own run, its own schedule: one checkpoint at its last step, the LR decayed to the end there.
     equal_time_config = json.loads(Path(same_time["checkpoint"], "train_config.json").read_text())
@@ -150,7 +167,7 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock_and_a_
     rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
     assert rerun.stdout.count("an earlier run of the job trained it with the same inputs") == 3, rerun.stdout
-    assert "reused the timing of an earlier run" in rerun.stdout
+    assert "reused the timings of an earlier run" in rerun.stdout
     again = {row["comparison"]: row for row in json.loads((out / "compare.json").read_text())["rows"]}
     for comparison, row in rows.items():
         assert (again[comparison]["train_steps"], again[comparison]["train_seconds"]) == (
