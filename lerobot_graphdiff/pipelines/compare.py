@@ -31,7 +31,7 @@ checkpoint): a rerun of the job reuses the finished ones and resumes a stopped o
 the same clock (the windows the stopped run logged past that checkpoint are not counted), so a comparison longer
 than a session can be finished by running its command again. The summary also counts, per evaluated policy, the
 episodes that ended with an unstable simulation. The output directory is the job's own, with ``graphdiff-main``'s
-rerun semantics (the data stages and the diffusion timing are reused, evaluation reruns, ``--force`` starts over;
+rerun semantics (the data stages and the timings are reused, evaluation reruns, ``--force`` starts over;
 see :mod:`lerobot_graphdiff.pipelines.job_dirs`).
 """
 
@@ -232,12 +232,12 @@ def run_comparison(
     diffusion_steps: int | None = None,
 ) -> tuple[list[ComparisonRow], dict]:
     """The seven stages in the job directory ``out``, each printed as it starts: the data, graph policy ``policy``
-    (a key of ``POLICIES``) trained with ``config`` for ``steps`` steps, a timing run of diffusion, diffusion for
+    (a key of ``POLICIES``) trained with ``config`` for ``steps`` steps, timing runs of both policies back to back, diffusion for
     the steps that fit in the graph policy's training time, then for ``diffusion_steps`` (default ``steps``; 0: no
     equal-steps run), and every trained policy evaluated on ``episodes`` episodes (eval seed ``seed``).
     ``warmup_steps`` sets every run's LR warm-up (default: the graph policy's config's, and for diffusion
     :func:`warmup_within` its run). Each training is ``train_stage`` run ``<name>``: a rerun reuses a finished one
-    and resumes a stopped one, and the timing run is reused with its inputs, so the equal-wall-clock run keeps its
+    and resumes a stopped one, and the timings are reused with its inputs, so the equal-wall-clock run keeps its
     step count. Returns the evaluated rows and the summary written to ``out/compare.json``.
     """
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
