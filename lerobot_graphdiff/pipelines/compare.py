@@ -232,13 +232,13 @@ def run_comparison(
     diffusion_steps: int | None = None,
 ) -> tuple[list[ComparisonRow], dict]:
     """The seven stages in the job directory ``out``, each printed as it starts: the data, graph policy ``policy``
-    (a key of ``POLICIES``) trained with ``config`` for ``steps`` steps, timing runs of both policies back to back, diffusion for
-    the steps that fit in the graph policy's training time, then for ``diffusion_steps`` (default ``steps``; 0: no
-    equal-steps run), and every trained policy evaluated on ``episodes`` episodes (eval seed ``seed``).
-    ``warmup_steps`` sets every run's LR warm-up (default: the graph policy's config's, and for diffusion
-    :func:`warmup_within` its run). Each training is ``train_stage`` run ``<name>``: a rerun reuses a finished one
-    and resumes a stopped one, and the timings are reused with its inputs, so the equal-wall-clock run keeps its
-    step count. Returns the evaluated rows and the summary written to ``out/compare.json``.
+    (a key of ``POLICIES``) trained with ``config`` for ``steps`` steps, timing runs of both policies back to back,
+    diffusion for the steps that fit in the graph policy's training time at the timed speeds, then for
+    ``diffusion_steps`` (default ``steps``; 0: no equal-steps run), and every trained policy evaluated on
+    ``episodes`` episodes (eval seed ``seed``). ``warmup_steps`` sets every run's LR warm-up (default: the graph
+    policy's config's, and for diffusion :func:`warmup_within` its run). Each training is ``train_stage`` run
+    ``<name>``: a rerun reuses a finished one and resumes a stopped one, and the timings are reused with their
+    inputs, so the equal-wall-clock run keeps its step count. Returns the evaluated rows and the summary written to ``out/compare.json``.
     """
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
