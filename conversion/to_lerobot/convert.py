@@ -253,6 +253,7 @@ def convert_robomimic_file(
     verify: bool = False,
     progress: bool = True,
     workers: int = 1,
+    verify_episodes: int | None = None,
 ) -> ConversionReport:
     """Convert one robomimic file into a LeRobotDataset at ``output`` (one episode per demo).
 
@@ -260,12 +261,15 @@ def convert_robomimic_file(
     ``states``, NaN, zero length, wrong sizes) is logged and the demo skipped; file-level problems always raise.
     ``meta/stats.json`` covers the episodes :func:`_stats_episodes` picks (the train split, where there is one);
     ``meta/graphdiff_conversion.json`` lists them under ``stats``. ``verify`` replays the converted actions
-    open-loop (:func:`conversion.to_lerobot.verify.verify_conversion`) in ``workers`` processes.
+    open-loop (:func:`conversion.to_lerobot.verify.verify_conversion`) in ``workers`` processes: every episode, or
+    ``verify_episodes`` of them spread evenly over the dataset.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if verify_episodes is not None and verify_episodes < 1:
+        raise ValueError(f"verify_episodes must be >= 1, got {verify_episodes}")
     start = time.perf_counter()
     output = Path(output).resolve()
     repo_id = repo_id or f"local/{output.name}"
@@ -325,5 +329,7 @@ def convert_robomimic_file(
         if verify:
             from conversion.to_lerobot.verify import verify_conversion
 
-            report.verify = verify_conversion(root, source.path, progress=progress, workers=workers).to_dict()
+            report.verify = verify_conversion(
+                root, source.path, progress=progress, workers=workers, episodes=verify_episodes
+            ).to_dict()
     return report

@@ -23,13 +23,15 @@ from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROB
 
 @dataclass
 class VerifyReport:
-    """Success rate and arm joint tracking error (rad; |q_replay - q_demo| over all steps and joints)."""
+    """Success rate and arm joint tracking error (rad; |q_replay - q_demo| over all steps and joints) of the
+    ``num_episodes`` replayed episodes, out of the dataset's ``dataset_episodes``."""
 
     num_episodes: int
     num_success: int
     mean_tracking_error: float
     max_tracking_error: float
     per_episode: list[dict] = field(default_factory=list)
+    dataset_episodes: int | None = None
 
     @property
     def success_rate(self) -> float:
@@ -108,12 +110,25 @@ class _EpisodeVerifier:
         self.source.close()
 
 
-def verify_conversion(root: Path, source_path: str | Path, progress: bool = True, workers: int = 1) -> VerifyReport:
-    """Replay every episode of the dataset at ``root`` (converted from the robomimic file ``source_path``) and
-    measure it, in ``workers`` processes side by side (the report is the same for any number)."""
+def evenly_spaced(count: int, at_most: int | None) -> list[int]:
+    """``at_most`` indices spread evenly over ``range(count)``, first and last included (all for None)."""
+    if at_most is None or at_most >= count:
+        return list(range(count))
+    if at_most < 1:
+        raise ValueError(f"at_most must be >= 1, got {at_most}")
+    return sorted({int(i) for i in np.linspace(0, count - 1, at_most).round()})
+
+
+def verify_conversion(
+    root: Path, source_path: str | Path, progress: bool = True, workers: int = 1, episodes: int | None = None
+) -> VerifyReport:
+    """Replay the episodes of the dataset at ``root`` (converted from the robomimic file ``source_path``) and
+    measure them, in ``workers`` processes side by side (the report is the same for any number): all of them, or
+    ``episodes`` of them spread evenly over the dataset (:func:`evenly_spaced`)."""
     info = json.loads((Path(root) / CONVERSION_INFO_FILE).read_text())
     actions_by_episode = _episode_actions(Path(root))
-    episodes = [(ep["demo"], actions_by_episode[ep["episode_index"]]) for ep in info["episodes"]]
+    chosen = [info["episodes"][i] for i in evenly_spaced(len(info["episodes"]), episodes)]
+    episodes = [(ep["demo"], actions_by_episode[ep["episode_index"]]) for ep in chosen]
     verifier = functools.partial(_EpisodeVerifier, str(source_path))
     results = ordered_map(verifier, episodes, workers)
     per_episode, errors = [], []
@@ -127,4 +142,5 @@ def verify_conversion(root: Path, source_path: str | Path, progress: bool = True
         mean_tracking_error=float(all_err.mean()),
         max_tracking_error=float(all_err.max()),
         per_episode=per_episode,
+        dataset_episodes=len(info["episodes"]),
     )

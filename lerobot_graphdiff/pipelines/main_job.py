@@ -76,6 +76,9 @@ DEMO_CODE = (
     "lerobot_graphdiff/graph/rotation.py",
     "lerobot_graphdiff/sim",
 )
+# The job's open-loop check of a conversion replays this many episodes, spread evenly over the dataset: a 200-demo
+# Transport dataset takes 20 min to replay in full on two cores, a sixth of the job's budget.
+VERIFY_EPISODES = 50
 DATASET_CODE = ("conversion", "lerobot_graphdiff/graph", "lerobot_graphdiff/sim")
 DATA_LIBRARIES = ("lerobot", "robosuite", "mujoco")
 # The code (and libraries) a training run depends on: a change makes a rerun train again instead of resuming.
@@ -283,8 +286,9 @@ def generate_demo_file(task: str, num_demos: int, out: Path) -> tuple[Generation
 
 
 def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData, bool]:
-    """Convert the demo file (with open-loop verification) into a LeRobotDataset at ``out/dataset``, reused from an
-    earlier run of the job in ``out`` that converted the same demo file (by content); returns ``(data, reused)``."""
+    """Convert the demo file (with the open-loop verification of :data:`VERIFY_EPISODES` of its episodes) into a
+    LeRobotDataset at ``out/dataset``, reused from an earlier run of the job in ``out`` that converted the same demo
+    file (by content); returns ``(data, reused)``."""
     from conversion.to_lerobot.convert import ConversionReport, convert_robomimic_file
     from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
 
@@ -292,7 +296,14 @@ def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData
     repo_id = f"local/{generation.task.lower()}"
 
     def build(partial: Path) -> dict:
-        report = convert_robomimic_file(generation.output, partial, repo_id=repo_id, verify=True, workers=DATA_WORKERS)
+        report = convert_robomimic_file(
+            generation.output,
+            partial,
+            repo_id=repo_id,
+            verify=True,
+            workers=DATA_WORKERS,
+            verify_episodes=VERIFY_EPISODES,
+        )
         return {**asdict(report), "output": str(dataset_root)}
 
     demo_file = Path(generation.output)
@@ -300,7 +311,7 @@ def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData
         "demos": str(demo_file),
         "demos_sha256": file_sha256(demo_file),
         "repo_id": repo_id,
-        "verify": True,
+        "verify_episodes": VERIFY_EPISODES,
         "code": data_code(DATASET_CODE),
     }
     conversion, reused = reuse_or_build(out, "dataset", dataset_root, inputs, build, lambda r: ConversionReport(**r))
@@ -340,14 +351,14 @@ def prepare_data(task: str, num_demos: int, out: Path, num_stages: int = 4) -> P
         print(f"  reused {generation.output} (an earlier run made it with the same task, demos and seed)", flush=True)
     else:
         print("  " + generation.summary().replace("\n", "\n  "), flush=True)
-    print(f"[2/{num_stages}] converting to a LeRobotDataset (with open-loop verification)", flush=True)
+    print(f"[2/{num_stages}] converting to a LeRobotDataset (with an open-loop check)", flush=True)
     data, reused = convert_demos(generation, out)
     conv = data.conversion
     if reused:
         print(f"  reused {data.dataset_root} (an earlier run converted the same demo file)", flush=True)
     print(
-        f"  {conv.num_episodes} episodes, {conv.num_frames} frames at {data.dataset_root}; "
-        f"open-loop replay {100 * conv.verify['success_rate']:.0f} % success",
+        f"  {conv.num_episodes} episodes, {conv.num_frames} frames at {data.dataset_root}; open-loop replay of "
+        f"{conv.verify['num_episodes']} of them: {100 * conv.verify['success_rate']:.0f} % success",
         flush=True,
     )
     return data

@@ -32,14 +32,30 @@ def build_parser() -> argparse.ArgumentParser:
         "--verify", action="store_true", help="replay the converted actions open-loop and report success"
     )
     parser.add_argument(
+        "--verify-episodes",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="with --verify: replay N episodes spread evenly over the dataset (default: all)",
+    )
+    parser.add_argument(
         "--workers", type=positive_int, default=1, help="processes replaying --verify episodes side by side"
     )
     return parser
 
 
+def _sampled(verify: dict) -> str:
+    """' (of N, evenly spaced)' where the verify report replayed a sample of the dataset's N episodes."""
+    total = verify.get("dataset_episodes")
+    return "" if total in (None, verify["num_episodes"]) else f" (of {total}, evenly spaced)"
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.verify_episodes is not None and not args.verify:
+        parser.error("--verify-episodes needs --verify")
     try:
         report = convert_robomimic_file(
             args.input,
@@ -50,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             skip_bad_demos=args.skip_bad_demos,
             verify=args.verify,
             workers=args.workers,
+            verify_episodes=args.verify_episodes,
         )
     except (RobomimicFormatError, FileExistsError) as err:
         print(f"graphdiff-convert: error: {err}", file=sys.stderr)
@@ -69,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     if report.verify:
         v = report.verify
         print(
-            f"  verify: {v['num_success']}/{v['num_episodes']} episodes succeed open-loop "
+            f"  verify: {v['num_success']}/{v['num_episodes']} episodes{_sampled(v)} succeed open-loop "
             f"({100 * v['success_rate']:.1f} %), joint tracking error mean {v['mean_tracking_error']:.4f} rad, "
             f"max {v['max_tracking_error']:.4f} rad"
         )

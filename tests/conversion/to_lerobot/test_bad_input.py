@@ -214,3 +214,13 @@ def test_failed_swap_restores_the_previous_dataset(tmp_path, lift_demo_file, mon
         convert_robomimic_file(lift_demo_file, out, overwrite=True, progress=False)
     monkeypatch.undo()
     _assert_is_the_dataset(out, before, num_episodes=1)
+
+
+def test_verify_episodes_without_verify_is_refused_before_anything_is_written(tmp_path, lift_demo_file, capsys):
+    from lerobot_graphdiff.scripts.graphdiff_convert import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--input", str(lift_demo_file), "--output", str(tmp_path / "ds"), "--verify-episodes", "3"])
+    assert exit_info.value.code == 2
+    assert "--verify-episodes needs --verify" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -11,7 +11,7 @@ import pytest
 from conversion.to_lerobot.convert import convert_robomimic_file
 from conversion.to_lerobot.replay import StateReplayer
 from conversion.to_lerobot.robomimic_reader import RobomimicFile
-from conversion.to_lerobot.verify import verify_conversion
+from conversion.to_lerobot.verify import evenly_spaced, verify_conversion
 from lerobot_graphdiff.graph.features import (
     ACTION,
     CONVERSION_INFO_FILE,
@@ -155,6 +155,19 @@ def test_filter_key_and_verify(tmp_path, lift_demo_file):
     assert report.verify["mean_tracking_error"] < 0.01
     in_two_processes = verify_conversion(tmp_path / "train", lift_demo_file, progress=False, workers=2)
     assert in_two_processes.to_dict() == report.verify
+    # A sample: the first and last episodes, each with the same row as in the full replay.
+    sample = verify_conversion(tmp_path / "train", lift_demo_file, progress=False, episodes=2)
+    full_rows = report.verify["per_episode"]
+    assert (sample.num_episodes, sample.dataset_episodes) == (2, report.num_episodes)
+    assert sample.per_episode == [full_rows[0], full_rows[-1]]
+
+
+def test_evenly_spaced_episodes():
+    assert evenly_spaced(5, None) == evenly_spaced(5, 9) == [0, 1, 2, 3, 4]
+    assert evenly_spaced(200, 50)[:3] == [0, 4, 8] and evenly_spaced(200, 50)[-1] == 199
+    assert len(evenly_spaced(200, 50)) == 50 and evenly_spaced(7, 1) == [0]
+    with pytest.raises(ValueError, match="at_most must be >= 1"):
+        evenly_spaced(5, 0)
 
 
 def test_no_workers_is_refused_before_anything_is_written(tmp_path, lift_demo_file):
