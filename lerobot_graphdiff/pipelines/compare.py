@@ -318,7 +318,9 @@ def run_comparison(
         return clocks
 
     print(
-        f"[4/7] timing {graph_name} and diffusion back to back (logs: {timing_logs['graph']}, {timing_logs['diffusion']})"
+        f"[4/7] timing {graph_name} and diffusion back to back (logs: {timing_logs['graph']}, "
+        f"{timing_logs['diffusion']})",
+        flush=True,
     )
     clocks, reused = reuse_or_build(
         out,
