@@ -39,7 +39,7 @@ quick: setup
 # One pytest worker per core, each test file on one worker (its module fixtures are built once); conftest.py gives
 # each worker one thread so that N workers do not oversubscribe N cores.
 test: setup
-	$(VENV)/bin/python -m pytest -q -ra --durations=15 -n auto --dist loadfile
+	$(VENV)/bin/python -m pytest -q -ra --durations=15 -n auto --maxprocesses 4 --dist loadfile
 
 clean:
 	rm -rf outputs

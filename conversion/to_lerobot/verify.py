@@ -127,12 +127,14 @@ def verify_conversion(
     ``episodes`` of them spread evenly over the dataset (:func:`evenly_spaced`)."""
     info = json.loads((Path(root) / CONVERSION_INFO_FILE).read_text())
     actions_by_episode = _episode_actions(Path(root))
+    if episodes is not None and episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
     chosen = [info["episodes"][i] for i in evenly_spaced(len(info["episodes"]), episodes)]
-    episodes = [(ep["demo"], actions_by_episode[ep["episode_index"]]) for ep in chosen]
+    replays = [(ep["demo"], actions_by_episode[ep["episode_index"]]) for ep in chosen]
     verifier = functools.partial(_EpisodeVerifier, str(source_path))
-    results = ordered_map(verifier, episodes, workers)
+    results = ordered_map(verifier, replays, workers)
     per_episode, errors = [], []
-    for row, err in tqdm(results, total=len(episodes), desc="verifying", unit="episode", disable=not progress):
+    for row, err in tqdm(results, total=len(replays), desc="verifying", unit="episode", disable=not progress):
         per_episode.append(row)
         errors.append(err)
     all_err = np.concatenate(errors)

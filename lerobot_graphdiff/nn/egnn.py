@@ -84,7 +84,8 @@ class EGCL(nn.Module):
     def forward(
         self, h: Tensor, x: Tensor, edge_attr: Tensor, graph: GraphStructure, copies: int = 1
     ) -> tuple[Tensor, Tensor]:
-        """h (B * copies, N, D) invariant features, x (B, N, C, 3) coordinates, edge_attr (E, De) or (B * copies, E, De).
+        """h (B * copies, N, D) invariant features, x (B, N, C, 3) coordinates, edge_attr (E, De) or
+        (B * copies, E, De).
 
         Each run of ``copies`` consecutive graphs of ``h`` shares one graph's coordinates (ARGG's generation steps of
         one sample differ in their features only), so the geometric message terms are computed once per run.

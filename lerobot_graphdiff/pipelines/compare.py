@@ -79,7 +79,8 @@ QUICK_DIFFUSION_NET = ("--policy.down_dims=[16,32,64]", "--policy.diffusion_step
 _UPDATE_S = re.compile(r"updt_s:([\d.]+)")
 _DATA_S = re.compile(r"data_s:([\d.]+)")
 _RESUMED = re.compile(rf"^{re.escape(RESUMED_AT)}(\d+)$")
-# The timing runs, (steps, log_freq): several windows after the first, start-up-heavy one; about a minute each.
+# The timing runs, (steps, log_freq): several windows after the first, start-up-heavy one (at full size on 2 cores
+# ~1-2 min for the graph policies, ~3 min for diffusion).
 TIMING = {"graph": (300, 50), "diffusion": (60, 10)}
 QUICK_TIMING = (4, 1)
 
@@ -290,31 +291,41 @@ def run_comparison(
         graph_name, "reference", policy, steps, [*size.policy_overrides, *warmup(None)], run_config=config
     )
 
-    # kind -> ((steps, log_freq), lerobot-train JSON config or None, flags after it)
+    # kind -> ((steps, log_freq), lerobot-train JSON config or None, flags after it): each as its real training
     timings = {
-        "graph": (QUICK_TIMING if quick else TIMING["graph"], config, list(size.policy_overrides)),
+        "graph": (QUICK_TIMING if quick else TIMING["graph"], config, [*size.policy_overrides, *warmup(None)]),
         "diffusion": (QUICK_TIMING if quick else TIMING["diffusion"], None, diffusion_args),
     }
     timing_logs = {kind: logs / f"train_{kind}_timing.log" for kind in timings}
 
     def timing_args(kind: str) -> list[str]:
-        (timing_steps, _), run_config, args = timings[kind]
-        return [*([] if run_config is None else [f"--config_path={run_config}"]), *args, *warmup(timing_steps)]
+        """The timing run's flags after its config (which ``training_inputs`` records by content, not path)."""
+        (timing_steps, _), _, args = timings[kind]
+        return [*args, *(warmup(timing_steps) if kind == "diffusion" else [])]
 
     def time_both(partial: Path) -> dict:
         partial.mkdir()
         clocks = {}
         for kind, ((timing_steps, timing_log_freq), _, _) in timings.items():
+            run_config = timings[kind][1]
             train_policy(
                 data,
                 partial / kind,
                 timing_logs[kind],
                 steps=timing_steps,
                 batch_size=size.batch_size,
-                policy_args=[*timing_args(kind), "--save_checkpoint=false"],
+                policy_args=[
+                    *([] if run_config is None else [f"--config_path={run_config}"]),
+                    *timing_args(kind),
+                    "--save_checkpoint=false",
+                ],
                 log_freq=timing_log_freq,
             )
             clocks[kind] = training_clock(timing_logs[kind].read_text(), timing_log_freq)
+            if timing_steps not in clocks[kind]:
+                raise RuntimeError(
+                    f"{timing_logs[kind]} logs no metrics line at step {timing_steps}: the timing run cannot be timed"
+                )
         return clocks
 
     print(
@@ -410,6 +421,7 @@ def run_comparison(
             for kind, clock in clocks.items()
         },
         "equal_time_budget_s": budget_s,
+        "equal_time_budget": f"{graph_name}'s {steps} steps at the speed of its timing run, next to diffusion's",
         "train_time": "sum over log windows of log_freq * (updt_s + data_s) from the lerobot-train log",
         "dataset": str(data.dataset_root),
         "rows": [asdict(row) for row in rows],

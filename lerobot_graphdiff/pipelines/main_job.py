@@ -1,9 +1,9 @@
 """The ``graphdiff-main`` pipeline: from nothing to a measured success rate.
 
-scripted demos (robomimic layout) -> ``graphdiff-convert --verify`` -> ``graphdiff-train`` (LeRobot's train loop
-with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite`` twice, with the object sizes
-re-sampled every episode as in the demos (the headline) and with the env's one fixed model (side by side, one core
-each), then a summary: success rates, episodes that ended with an unstable simulation, inference latency per action
+scripted demos (robomimic layout) -> ``graphdiff-convert --verify --verify-episodes 50`` -> ``graphdiff-train``
+(LeRobot's train loop with the dataset items cached in memory) -> ``lerobot-eval --env.type=robosuite`` twice, with
+the object sizes re-sampled every episode as in the demos (the headline) and with the env's one fixed model (side by
+side, one core each), then a summary: success rates, episodes that ended with an unstable simulation, inference latency per action
 chunk, where the dataset, checkpoint and videos are. ``--quick`` shrinks every stage to a smoke test (what the test
 suite runs); its success rate means nothing.
 

@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="steps of the equal-steps diffusion run (default: --train-steps; fewer where that many do not fit, "
-        "0 for none); the equal-wall-clock run is sized from the graph policy's training time",
+        "0 for none); the equal-wall-clock run gets the steps that fit in the graph policy's steps' time, both timed "
+        "back to back",
     )
     parser.add_argument(
         "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     episodes = args.eval_episodes or size.eval_episodes
     config = resolve_config(parser, args.config, args.policy, args.task)
     steps = args.train_steps or size.steps_for(config)
-    # one default directory per task and policy: the equal-wall-clock run is sized from the graph policy's time
+    # one default directory per task and policy: the equal-wall-clock run is sized by the graph policy's timing
     out_arg = args.output_dir or Path("outputs/compare") / f"{args.task.lower()}_{args.policy}"
     out = open_output_dir(parser, out_arg, "graphdiff-compare", args.force)
     start = time.perf_counter()
@@ -90,6 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n== graphdiff-compare summary: {args.task} ({'quick smoke test' if args.quick else 'full run'}) ==")
     print(f"{episodes} eval episodes (seed {args.seed}), DDIM-10, {summary['train_episodes']} training episodes")
     print(format_table(rows))
+    timing = summary["timing"]
+    print(
+        f"equal wall-clock: {summary['graph_policy']}'s {steps} steps at the speeds timed back to back "
+        f"({timing['graph']['seconds_per_step']:.3f} s vs {timing['diffusion']['seconds_per_step']:.3f} s per step): "
+        f"{summary['equal_time_budget_s'] / 60:.1f} min"
+    )
     print("unstable: evaluation episodes that ended with an unstable simulation (counted as failures)")
     print(f"json                 {out / 'compare.json'}")
     print(f"total                {(time.perf_counter() - start) / 60:.1f} min")

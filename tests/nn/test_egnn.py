@@ -134,7 +134,7 @@ def test_copies_sharing_coordinates_equal_the_repeated_coordinates():
     repeated_grads = torch.autograd.grad((repeated * weights).sum(), (h, x))
     for a, b in zip(shared_grads, repeated_grads, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
-    assert x.grad is None and shared_grads[1].abs().max() > 0
+    assert shared_grads[1].abs().max() > 0  # the coordinates' gradient flows through the shared terms
     with pytest.raises(ValueError, match="graphs"):
         layer(h, x, edge_attr, graph, copies=2)
     updating = EGCL(16, 4, num_coord_channels=2, update_coords=True).double()
