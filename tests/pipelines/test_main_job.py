@@ -1,18 +1,17 @@
-"""The main job's pipeline: its config choice, stage console and logs, reusable data stages, and the whole
-pipeline at smoke-test size through graphdiff-main (demos -> dataset -> lerobot-train -> lerobot-eval -> summary).
-The command's options and output directory checks are tested in tests/scripts/test_graphdiff_main.py."""
+"""The main job's pipeline: its config choice, stage console and logs, reusable data stages, resumed trainings. The
+whole pipeline at smoke-test size per task is tests/pipelines/test_main_job_quick.py (a file of its own, so that
+pytest-xdist runs it beside this one); the command's options and output directory checks are tested in
+tests/scripts/test_graphdiff_main.py."""
 
 import json
 import re
 import shlex
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from lerobot_graphdiff.graph.spec import TASKS
 from lerobot_graphdiff.pipelines import main_job
 from lerobot_graphdiff.pipelines.compare import training_clock
 from lerobot_graphdiff.pipelines.job_dirs import open_job_dir, record_path
@@ -233,25 +232,6 @@ def test_a_stopped_training_resumes_at_its_last_checkpoint_and_a_finished_one_is
     final, how = train_stage(data, out, config, steps=8, **stage)
     assert how == "trained" and sorted(_step_losses(log.read_text())) == list(range(1, 9))
     assert sorted(p.name for p in checkpoints.iterdir()) == ["000008", "last"]
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("task", TASKS)
-def test_quick_main_job_prints_a_measured_success_rate(tmp_path, check_quick_job, task):
-    """ARGG on every task; GraphDDPM's quick job runs from a wheel install (tests/test_install.py) with the same
-    checks. The training seed given reaches lerobot-train's config."""
-    out = tmp_path / "main"
-    proc = subprocess.run(
-        [GRAPHDIFF_MAIN, "--quick", "--policy", "argg", "--task", task, "--train-seed", "7", "--output-dir", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    check_quick_job(proc.stdout, out, "argg", Path(sys.executable).parent, task=task)
-    assert re.search(r"training\s+4 steps, seed 7", proc.stdout)
-    train_config = out / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-    assert json.loads(train_config.read_text())["seed"] == 7
 
 
 @pytest.mark.parametrize(
