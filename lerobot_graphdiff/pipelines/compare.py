@@ -287,13 +287,12 @@ def run_comparison(
         return seconds
 
     print(f"[3/7] training {graph_name} for {steps} steps (log: {training_log(out, policy)})", flush=True)
-    graph_seconds = timed_training(
-        graph_name, "reference", policy, steps, [*size.policy_overrides, *warmup(None)], run_config=config
-    )
+    graph_args = [*size.policy_overrides, *warmup(None)]  # the reference training's flags, also its timing run's
+    graph_seconds = timed_training(graph_name, "reference", policy, steps, graph_args, run_config=config)
 
     # kind -> ((steps, log_freq), lerobot-train JSON config or None, flags after it): each as its real training
     timings = {
-        "graph": (QUICK_TIMING if quick else TIMING["graph"], config, [*size.policy_overrides, *warmup(None)]),
+        "graph": (QUICK_TIMING if quick else TIMING["graph"], config, graph_args),
         "diffusion": (QUICK_TIMING if quick else TIMING["diffusion"], None, diffusion_args),
     }
     timing_logs = {kind: logs / f"train_{kind}_timing.log" for kind in timings}
