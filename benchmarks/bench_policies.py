@@ -179,6 +179,11 @@ def main():
     parser.add_argument(
         "--argg-loss-steps", type=int, default=None, help="also ARGG scoring N random generation steps per batch"
     )
+    parser.add_argument(
+        "--argg-parallel-robots",
+        action="store_true",
+        help="also ARGG generating the robots side by side (parallel_robots), scoring --argg-loss-steps if given",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
@@ -187,16 +192,20 @@ def main():
         name = f"argg-loss{args.argg_loss_steps}"
         config = shipped_config(ARGGConfig, "argg", loss_steps=args.argg_loss_steps)
         results[name] = bench(name, config, meta, args)
+    if args.argg_parallel_robots:
+        name = "argg-parallel" + (f"-loss{args.argg_loss_steps}" if args.argg_loss_steps else "")
+        config = shipped_config(ARGGConfig, "argg", parallel_robots=True, loss_steps=args.argg_loss_steps)
+        results[name] = bench(name, config, meta, args)
 
     print(
         f"\nbatch {args.batch_size}, {args.threads} threads, num_workers {args.num_workers}, amp {args.amp}, "
         f"load average {os.getloadavg()[0]:.1f}, dataset {args.dataset_root}"
     )
-    header = f"{'policy':<15} {'params':>10} {'model smp/s':>12} {'e2e smp/s':>10} {'data s/batch':>12} {'in-mem smp/s':>12} {'cache s':>8} {'DDIM-10 ms':>11} {'default ms':>14}"
+    header = f"{'policy':<20} {'params':>10} {'model smp/s':>12} {'e2e smp/s':>10} {'data s/batch':>12} {'in-mem smp/s':>12} {'cache s':>8} {'DDIM-10 ms':>11} {'default ms':>14}"
     print(header)
     for r in results.values():
         print(
-            f"{r.name:<15} {r.params / 1e6:>9.2f}M {r.model_samples_per_s:>12.1f} {r.end_to_end_samples_per_s:>10.1f} "
+            f"{r.name:<20} {r.params / 1e6:>9.2f}M {r.model_samples_per_s:>12.1f} {r.end_to_end_samples_per_s:>10.1f} "
             f"{r.data_s_per_batch:>12.3f} {r.in_memory_samples_per_s:>12.1f} {r.cache_s:>8.2f} {r.chunk_ms_ddim10:>11.1f} {r.chunk_ms_default:>8.1f} (K={r.default_steps})"
         )
     for reference in ("graphddpm", "diffusion"):

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from lerobot.configs import PreTrainedConfig
 
+from lerobot_graphdiff.graph.spec import ACTION_DIM_PER_ROBOT
 from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
 
 HEADS = ("deterministic", "diffusion")
@@ -30,6 +31,10 @@ class ARGGConfig(GraphPolicyConfig):
             models a distribution).
         node_order: node names in generation order (every action-carrying node once); empty for the thesis order
             (the topology's robot node order: per robot, joint 1 ... joint 7, then the fingers; robot 0 first).
+        parallel_robots: generate the robots side by side (beyond the thesis): step k generates the k-th node of
+            every robot's part of ``node_order`` at once, so a two-arm graph takes 9 steps instead of 18. Each
+            robot's node then sees the nodes of both robots generated at earlier steps, not the other robot's node
+            of its own step. The same as the default with one robot.
         generator_layers: FiLM-conditioned EGCL rounds of the generator (thesis: 2).
         generator_hidden_dim: width of the generator (None: ``hidden_dim``); the generator runs once per step on
             every step's graph in training, so it is the main cost of a training step.
@@ -37,11 +42,13 @@ class ARGGConfig(GraphPolicyConfig):
         loss_steps: how many generation steps each training batch scores, drawn at random per batch without
             replacement (None: every step). Each step's teacher-forced loss needs only the ground truth, so fewer
             steps make a training step cheaper without changing what a step learns: the training cost grows
-            with steps x nodes, 18 x 21 on TwoArmTransport against 9 x 10 on Lift.
+            with steps x nodes, 18 x 21 on TwoArmTransport against 9 x 10 on Lift (9 x 21 with
+            ``parallel_robots``, each step scoring two nodes).
     """
 
     head: str = "deterministic"
     node_order: list[str] | None = None
+    parallel_robots: bool = False
     generator_layers: int = 2
     generator_hidden_dim: int | None = None
     head_hidden_dim: int = 256
@@ -71,7 +78,7 @@ class ARGGConfig(GraphPolicyConfig):
 
     def validate_topology(self) -> None:
         super().validate_topology()
-        steps = len(self.generation_order())
+        steps = len(self.generation_steps())
         if self.loss_steps is not None and self.loss_steps > steps:
             raise ValueError(f"ARGGConfig.loss_steps is {self.loss_steps}, but this graph has {steps} generation steps")
 
@@ -91,3 +98,14 @@ class ARGGConfig(GraphPolicyConfig):
                 f"{[names[i] for i in carriers]}, got {self.node_order}"
             )
         return order
+
+    def generation_steps(self) -> list[list[int]]:
+        """The node indices each generation step generates: one node per step in :meth:`generation_order`, or
+        with ``parallel_robots`` one node of every robot (robot 0's first)."""
+        order = self.generation_order()
+        if not self.parallel_robots:
+            return [[node] for node in order]
+        action_index = self.graph_topology["action_index"]
+        robot = {node: action_index[node] // ACTION_DIM_PER_ROBOT for node in order}
+        per_robot = [[node for node in order if robot[node] == r] for r in sorted(set(robot.values()))]
+        return [list(step) for step in zip(*per_robot, strict=True)]

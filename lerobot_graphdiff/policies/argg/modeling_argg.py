@@ -1,11 +1,12 @@
 """ARGG policy: the action graph generated one robot node per step by an EGNN, conditioned on the observation graph.
 
-Step k of the generation (k = 0 ... K-1 over the K action-carrying nodes in ``node_order``) runs the generator
-EGNN on the scene graph in which every node has a *role*: object, generated (its trajectory is known: generated at
-an earlier step, or the ground truth in teacher forcing), query (the node of step k; only its already executed
-steps are known, with inpainting) or pending (generated later: no trajectory). Every node sits at its observed
-position and carries its observation encoding, so masking a node hides its action, never its geometry. The head
-turns the query node's embedding (with the graph's mean embedding) into its H-step trajectory.
+Step k of the generation (k = 0 ... K-1 over the K action-carrying nodes in ``node_order``, or over the K nodes per
+robot with ``parallel_robots``) runs the generator EGNN on the scene graph in which every node has a *role*: object,
+generated (its trajectory is known: generated at an earlier step, or the ground truth in teacher forcing), query
+(the node(s) of step k; only their already executed steps are known, with inpainting) or pending (generated later:
+no trajectory). Every node sits at its observed position and carries its observation encoding, so masking a node
+hides its action, never its geometry. The head turns each query node's embedding (with the graph's mean embedding)
+into its H-step trajectory.
 
 Training runs all K steps of every sample as one batch of B x K graphs (teacher forcing); sampling runs exactly K
 generator passes.
@@ -136,17 +137,19 @@ class DenoisingHead(nn.Module):
 class ARGGNetwork(nn.Module):
     """Observation encoder -> FiLM generator -> node generator -> head (deterministic MLP or denoising head).
 
-    Buffers: ``order`` (K,) node indices in generation order, ``order_position`` (N,) each node's step (-1 for
-    objects).
+    Buffers: ``step_nodes`` (K, Q) the Q node indices each step generates (Q = 1, or the robots with
+    ``parallel_robots``), ``order`` (K * Q,) the same flattened (the generated nodes in generation order),
+    ``order_position`` (N,) each node's step (-1 for objects).
     """
 
     def __init__(self, config: ARGGConfig):
         super().__init__()
         self.topology = GraphTopology(config)
-        order = torch.as_tensor(config.generation_order(), dtype=torch.long)
+        step_nodes = torch.as_tensor(config.generation_steps(), dtype=torch.long)
         position = torch.full((self.topology.num_nodes,), -1, dtype=torch.long)
-        position[order] = torch.arange(len(order))
-        self.register_buffer("order", order, persistent=False)
+        position[step_nodes] = torch.arange(len(step_nodes)).unsqueeze(1)
+        self.register_buffer("step_nodes", step_nodes, persistent=False)
+        self.register_buffer("order", step_nodes.flatten(), persistent=False)
         self.register_buffer("order_position", position, persistent=False)
         width = config.generator_width
         self.encoder = ObservationEncoder(config, self.topology.num_edge_types)
@@ -159,7 +162,7 @@ class ARGGNetwork(nn.Module):
 
     @property
     def num_steps(self) -> int:
-        return len(self.order)
+        return len(self.step_nodes)
 
     def step_roles(self, steps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """For generation steps (S,): roles (S, N), generated (S, N) bool, query (S, N) bool."""
@@ -181,10 +184,11 @@ class ARGGNetwork(nn.Module):
         film: FiLM,
         graph: GraphStructure,
     ) -> Tensor:
-        """Query-node readouts (B, S, 2 * width) of generation steps ``steps`` (S,), all in one batch of B x S graphs.
+        """Query-node readouts (B, S * Q, 2 * width) of generation steps ``steps`` (S,), step by step (the Q query
+        nodes of a step in ``step_nodes`` order), all in one batch of B x S graphs.
 
         ``values`` (B, N, H): node trajectories; step k sees only those of the nodes generated before k (and the
-        ``known`` (B, H) executed steps of its query node).
+        ``known`` (B, H) executed steps of its query nodes).
         """
         b, n, h = values.shape
         s = len(steps)
@@ -203,10 +207,11 @@ class ARGGNetwork(nn.Module):
             self.topology.edge_type,
             graph,
         )  # (B * S, N, width)
-        query_nodes = self.order[steps].repeat(b)  # (B * S,)
-        query_embedding = embeddings[torch.arange(graphs, device=values.device), query_nodes]
-        readout = torch.cat([query_embedding, masked_mean_pool(embeddings, graph.node_mask)], dim=-1)
-        return readout.view(b, s, -1)
+        query_nodes = self.step_nodes[steps].repeat(b, 1)  # (B * S, Q)
+        query_embedding = embeddings[torch.arange(graphs, device=values.device).unsqueeze(1), query_nodes]
+        pooled = masked_mean_pool(embeddings, graph.node_mask).unsqueeze(1).expand_as(query_embedding)
+        readout = torch.cat([query_embedding, pooled], dim=-1)  # (B * S, Q, 2 * width)
+        return readout.view(b, s * query_nodes.shape[1], -1)
 
 
 class ARGGPolicy(GraphPolicy):
@@ -229,14 +234,15 @@ class ARGGPolicy(GraphPolicy):
         clean = model.topology.actions_to_nodes(actions)  # (B, N, H)
         known = self.known_steps(is_pad)
         steps = self.scored_steps(actions.device)
-        readout = model.readouts(clean, known, steps, encoding, film, graph)  # (B, K, R)
-        target = clean[:, model.order[steps]]  # (B, K, H)
+        readout = model.readouts(clean, known, steps, encoding, film, graph)  # (B, M, R): M scored nodes
+        scored = model.step_nodes[steps].flatten()  # (M,)
+        target = clean[:, scored]  # (B, M, H)
         if self.config.head == "deterministic":
             prediction = model.head(readout)
         else:
             prediction, target = self._denoising_prediction(readout, target, known)
         weight = ~is_pad if known is None else ~is_pad & ~known  # (B, H)
-        weight = weight.unsqueeze(1) * model.topology.node_weight[model.order[steps]].view(1, -1, 1)  # (B, K, H)
+        weight = weight.unsqueeze(1) * model.topology.node_weight[scored].view(1, -1, 1)  # (B, M, H)
         weight = weight.to(prediction.dtype)
         return weighted_mse(prediction, target, weight, reduction), {}
 
@@ -261,7 +267,8 @@ class ARGGPolicy(GraphPolicy):
 
     @torch.no_grad()
     def teacher_forced(self, batch: dict[str, Tensor]) -> Tensor:
-        """Deterministic head: every step's trajectory prediction (B, K, H) given the batch's ground truth."""
+        """Deterministic head: every generated node's trajectory prediction (B, K * Q, H), in ``order``, given the
+        batch's ground truth."""
         model = self.inference_model
         graph = model.topology.graph()
         encoding = model.encoder(batch, model.topology, graph)
@@ -278,11 +285,11 @@ class ARGGPolicy(GraphPolicy):
         known: Tensor | None = None,
         teacher: Tensor | None = None,
     ) -> Tensor:
-        """Generate the nodes one per step; returns the whole (B, horizon, A) normalised window.
+        """Generate the nodes step by step; returns the whole (B, horizon, A) normalised window.
 
-        ``noise`` (B, K, horizon): the diffusion head's initial samples, one per step. ``teacher`` (B, N, horizon):
-        node trajectories that the later steps see instead of the generated ones (to check that generation
-        reproduces teacher forcing); the generated ones are still returned.
+        ``noise`` (B, K * Q, horizon): the diffusion head's initial samples, one per generated node in ``order``.
+        ``teacher`` (B, N, horizon): node trajectories that the later steps see instead of the generated ones (to
+        check that generation reproduces teacher forcing); the generated ones are still returned.
         """
         model = self.inference_model
         topology = model.topology
@@ -295,31 +302,34 @@ class ARGGPolicy(GraphPolicy):
         clamp = topology.actions_to_nodes(known_actions).float() if known is not None else None
         if self.config.head == "diffusion":
             self.noise_scheduler.set_timesteps(self.num_inference_steps)  # once per chunk, shared by every node
+        per_step = model.step_nodes.shape[1]
         for step in range(model.num_steps):
-            node = model.order[step]
-            readout = model.readouts(values, known, model.order.new_tensor([step]), encoding, film, graph)[:, 0]
+            nodes = model.step_nodes[step]  # (Q,)
+            readout = model.readouts(values, known, model.order.new_tensor([step]), encoding, film, graph)  # (B, Q, R)
             if self.config.head == "deterministic":
                 trajectory = model.head(readout).float()
             else:
-                trajectory = self._denoise(readout, None if noise is None else noise[:, step], known, clamp, node)
+                initial = None if noise is None else noise[:, step * per_step : (step + 1) * per_step]
+                trajectory = self._denoise(readout, initial, known, clamp, nodes)
             if clamp is not None:
-                trajectory = torch.where(known, clamp[:, node], trajectory)
-            generated[:, node] = trajectory
-            values[:, node] = trajectory if teacher is None else teacher[:, node]
+                trajectory = torch.where(known.unsqueeze(1), clamp[:, nodes], trajectory)
+            generated[:, nodes] = trajectory
+            values[:, nodes] = trajectory if teacher is None else teacher[:, nodes]
         return topology.nodes_to_actions(generated)
 
-    def _denoise(self, readout: Tensor, noise: Tensor | None, known, clamp, node) -> Tensor:
-        """The diffusion head's reverse chain for one node (float32 under autocast): (B, H)."""
+    def _denoise(self, readout: Tensor, noise: Tensor | None, known, clamp, nodes) -> Tensor:
+        """The diffusion head's reverse chain for one step's nodes ``nodes`` (Q,), readout (B, Q, R) (float32
+        under autocast): (B, Q, H)."""
         head = self.inference_model.head
-        b, device = readout.shape[0], readout.device
-        sample = noise if noise is not None else torch.randn(b, self.config.horizon, device=device)
+        b, q, device = readout.shape[0], readout.shape[1], readout.device
+        sample = noise if noise is not None else torch.randn(b, q, self.config.horizon, device=device)
         sample = sample.float()
         timesteps = self.noise_scheduler.timesteps
-        # The condition of every reverse step, computed once for the node: step embedding + projected readout.
-        conditions = head.step_encoder(timesteps.to(device)).unsqueeze(1) + head.condition(readout).unsqueeze(0)
+        # The condition of every reverse step, computed once for the nodes: step embedding + projected readout.
+        conditions = head.step_encoder(timesteps.to(device))[:, None, None] + head.condition(readout).unsqueeze(0)
         for t, condition in zip(timesteps, conditions, strict=True):
             if clamp is not None:
-                sample = torch.where(known, clamp[:, node], sample)
+                sample = torch.where(known.unsqueeze(1), clamp[:, nodes], sample)
             prediction = head.denoise(sample, condition).float()
             sample = self.noise_scheduler.step(prediction, t, sample).prev_sample
         return sample

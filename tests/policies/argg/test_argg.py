@@ -188,13 +188,11 @@ def _count_generator_calls(policy, batch) -> int:
     return len(calls)
 
 
-@pytest.mark.parametrize("head", HEADS)
-def test_transport_generates_one_step_per_robot_node(head, tiny_argg_settings):
-    """21 nodes: 18 robot nodes are generated (the 3 object slots are not steps), actions for both arms."""
-    torch.manual_seed(0)
+def _transport_policy(settings: dict, **overrides) -> tuple[ARGGPolicy, dict, dict]:
+    """A tiny TwoArmTransport ARGG (eval mode) with a random observation and a random training batch."""
     spec = get_task_spec("TwoArmTransport")
     n = spec.num_nodes
-    config = ARGGConfig(**tiny_argg_settings, head=head, graph_topology=spec.to_dict())
+    config = ARGGConfig(**{**settings, **overrides}, graph_topology=spec.to_dict())
     config.input_features = {
         OBS_NODE_FEATURES: PolicyFeature(FeatureType.STATE, (n, 7)),
         OBS_NODE_POSITIONS: PolicyFeature(FeatureType.STATE, (n, 3)),
@@ -202,14 +200,69 @@ def test_transport_generates_one_step_per_robot_node(head, tiny_argg_settings):
     config.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (spec.action_dim,))}
     policy = ARGGPolicy(config).eval()
     obs = {OBS_NODE_FEATURES: torch.randn(2, 2, n, 7), OBS_NODE_POSITIONS: torch.randn(2, 2, n, 3)}
-    assert _count_generator_calls(policy, obs) == 18
-    chunk = _chunk(policy, obs)
-    assert chunk.shape == (2, config.n_action_steps, spec.action_dim) and torch.isfinite(chunk).all()
     batch = {**obs, ACTION: torch.randn(2, config.horizon, spec.action_dim)}
     batch["action_is_pad"] = torch.zeros(2, config.horizon, dtype=torch.bool)
+    return policy, obs, batch
+
+
+@pytest.mark.parametrize("parallel_robots", [False, True])
+@pytest.mark.parametrize("head", HEADS)
+def test_transport_generates_one_step_per_robot_node(head, parallel_robots, tiny_argg_settings):
+    """21 nodes: 18 robot nodes are generated (the 3 object slots are not steps), actions for both arms; with
+    ``parallel_robots`` in 9 steps of one node per robot."""
+    torch.manual_seed(0)
+    policy, obs, batch = _transport_policy(tiny_argg_settings, head=head, parallel_robots=parallel_robots)
+    assert _count_generator_calls(policy, obs) == (9 if parallel_robots else 18)
+    chunk = _chunk(policy, obs)
+    assert chunk.shape == (2, policy.config.n_action_steps, 16) and torch.isfinite(chunk).all()
     policy.train()
     loss, _ = policy.forward(batch)
     assert torch.isfinite(loss)
+
+
+def test_parallel_robots_pair_the_arms_node_by_node(tiny_argg_settings):
+    policy, _, _ = _transport_policy(tiny_argg_settings, parallel_robots=True)
+    names = policy.config.graph_topology["node_names"]
+    steps = [[names[i] for i in step] for step in policy.model.step_nodes.tolist()]
+    suffixes = [f"joint{k}" for k in range(1, 8)] + ["finger1", "finger2"]
+    assert steps == [[f"robot0_{s}", f"robot1_{s}"] for s in suffixes]
+    # node_order's per-robot order is kept: end-effector first on both arms
+    reverse = [f"robot{r}_{s}" for r in (1, 0) for s in suffixes[::-1]]
+    policy, _, _ = _transport_policy(tiny_argg_settings, parallel_robots=True, node_order=reverse)
+    steps = [[names[i] for i in step] for step in policy.model.step_nodes.tolist()]
+    assert steps == [[f"robot0_{s}", f"robot1_{s}"] for s in suffixes[::-1]]
+    lift = get_task_spec("Lift").to_dict()
+    assert ARGGConfig(**tiny_argg_settings, parallel_robots=True, graph_topology=lift).generation_steps() == [
+        [k] for k in range(9)
+    ]
+
+
+def test_parallel_robots_teacher_forcing_is_causal_and_reproduced_by_generation(tiny_argg_settings):
+    """With both arms generated side by side, step k sees both arms' earlier nodes, not the other arm's node of
+    its own step; generation fed the ground truth reproduces the teacher-forced predictions."""
+    torch.manual_seed(0)
+    policy, _, batch = _transport_policy(tiny_argg_settings, parallel_robots=True)
+    model = policy.model
+    graph = model.topology.graph()
+    encoding = model.encoder(batch, model.topology, graph)
+    film = model.film(encoding.graph)
+    clean = model.topology.actions_to_nodes(batch[ACTION])
+    steps = torch.arange(model.num_steps)
+    with torch.no_grad():
+        base = model.readouts(clean, None, steps, encoding, film, graph)  # (B, 18, R): step k's nodes at 2k, 2k+1
+        for k in (0, 3, 8):
+            changed = clean.clone()
+            changed[:, model.step_nodes[k, 1]] += 1.0  # robot 1's node of step k
+            moved = model.readouts(changed, None, steps, encoding, film, graph)
+            torch.testing.assert_close(moved[:, : 2 * k + 2], base[:, : 2 * k + 2], rtol=0, atol=0)
+            if k < 8:
+                assert (moved[:, 2 * k + 2 :] - base[:, 2 * k + 2 :]).abs().amax(-1).min() > 1e-6
+        forced = policy.teacher_forced(batch)  # (B, 18, H), in model.order
+        generated = policy.sample({k: v for k, v in batch.items() if k.startswith("observation")}, teacher=clean)
+    nodes = model.topology.actions_to_nodes(generated)
+    names = policy.config.graph_topology["node_names"]
+    arms = [i for i, node in enumerate(model.order.tolist()) if "finger" not in names[node]]  # fingers are averaged
+    torch.testing.assert_close(nodes[:, model.order[arms]], forced[:, arms], rtol=1e-5, atol=1e-5)
 
 
 def test_lift_generates_one_step_per_robot_node(tiny):
