@@ -182,7 +182,8 @@ def main():
     parser.add_argument(
         "--argg-parallel-robots",
         action="store_true",
-        help="also ARGG generating the robots side by side (parallel_robots), scoring --argg-loss-steps if given",
+        help="also ARGG generating the robots side by side (parallel_robots), scoring --argg-loss-steps if given; "
+        "needs a two-arm dataset (TwoArmTransport): on one arm it is plain ARGG",
     )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

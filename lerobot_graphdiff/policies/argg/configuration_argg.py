@@ -15,13 +15,14 @@ HEADS = ("deterministic", "diffusion")
 @PreTrainedConfig.register_subclass("argg")
 @dataclass
 class ARGGConfig(GraphPolicyConfig):
-    """ARGG (thesis §3.2.3): the action graph is generated one robot node per step, base to end-effector.
+    """ARGG (thesis §3.2.3): the action graph is generated one robot node per step (one per robot with
+    ``parallel_robots``), base to end-effector.
 
     Step k sees the EGNN encoding of the observation graph (every node, FiLM from its graph embedding), the
-    trajectories of the nodes generated before it, and which node it generates; the nodes not generated yet carry
+    trajectories of the nodes generated before it, and which node(s) it generates; the nodes not generated yet carry
     no trajectory. It is the reverse of an absorbing chain that removes robot nodes from the end-effector inwards.
-    Training is teacher forcing over every step of that chain (or ``loss_steps`` of them) in one batched pass. The fields shared with the other
-    graph policies are documented in :class:`~lerobot_graphdiff.policies.graph_config.GraphPolicyConfig`; the
+    Training is teacher forcing over every step of that chain (or ``loss_steps`` of them) in one batched pass. The
+    fields shared with the other graph policies are documented in :class:`~lerobot_graphdiff.policies.graph_config.GraphPolicyConfig`; the
     denoising schedule there is used by the ``diffusion`` head only.
 
     Args:
@@ -108,4 +109,9 @@ class ARGGConfig(GraphPolicyConfig):
         action_index = self.graph_topology["action_index"]
         robot = {node: action_index[node] // ACTION_DIM_PER_ROBOT for node in order}
         per_robot = [[node for node in order if robot[node] == r] for r in sorted(set(robot.values()))]
+        if len({len(nodes) for nodes in per_robot}) > 1:
+            raise ValueError(
+                f"ARGGConfig.parallel_robots needs the same number of action nodes per robot, got "
+                f"{[len(nodes) for nodes in per_robot]}"
+            )
         return [list(step) for step in zip(*per_robot, strict=True)]

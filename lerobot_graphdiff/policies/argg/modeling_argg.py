@@ -1,4 +1,5 @@
-"""ARGG policy: the action graph generated one robot node per step by an EGNN, conditioned on the observation graph.
+"""ARGG policy: the action graph generated one robot node per step (or one per robot) by an EGNN, conditioned on
+the observation graph.
 
 Step k of the generation (k = 0 ... K-1 over the K action-carrying nodes in ``node_order``, or over the K nodes per
 robot with ``parallel_robots``) runs the generator EGNN on the scene graph in which every node has a *role*: object,
@@ -299,7 +300,16 @@ class ARGGPolicy(GraphPolicy):
         b, device = encoding.nodes.shape[0], encoding.nodes.device
         values = torch.zeros(b, topology.num_nodes, self.config.horizon, device=device)
         generated = torch.zeros_like(values)
-        clamp = topology.actions_to_nodes(known_actions).float() if known is not None else None
+        clamp = None
+        if known is not None:
+            clamp = topology.actions_to_nodes(known_actions).float()
+            # A query node sees its executed steps (as in teacher forcing); every other node's stay masked.
+            values = torch.where(known.unsqueeze(1), clamp, values)
+        if noise is not None and noise.shape != (b, len(model.order), self.config.horizon):
+            raise ValueError(
+                f"noise must have shape {(b, len(model.order), self.config.horizon)} (one trajectory per generated "
+                f"node), got {tuple(noise.shape)}"
+            )
         if self.config.head == "diffusion":
             self.noise_scheduler.set_timesteps(self.num_inference_steps)  # once per chunk, shared by every node
         per_step = model.step_nodes.shape[1]

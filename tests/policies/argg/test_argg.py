@@ -220,6 +220,41 @@ def test_transport_generates_one_step_per_robot_node(head, parallel_robots, tiny
     assert torch.isfinite(loss)
 
 
+def test_parallel_robots_readouts_are_their_query_nodes_embeddings(tiny_argg_settings):
+    """Readout 2k + r is robot r's node of step k (a swap of the two arms' readouts would pass the other tests)."""
+    torch.manual_seed(0)
+    policy, _, batch = _transport_policy(tiny_argg_settings, parallel_robots=True)
+    model = policy.model
+    graph = model.topology.graph()
+    encoding = model.encoder(batch, model.topology, graph)
+    film = model.film(encoding.graph)
+    clean = model.topology.actions_to_nodes(batch[ACTION])
+    captured = []
+    handle = model.generator.register_forward_hook(lambda module, args, out: captured.append(out))
+    steps = torch.arange(model.num_steps)
+    with torch.no_grad():
+        readout = model.readouts(clean, None, steps, encoding, film, graph)
+    handle.remove()
+    embeddings = captured[0].view(2, model.num_steps, model.topology.num_nodes, -1)  # (B, K, N, width)
+    width = embeddings.shape[-1]
+    for k in range(model.num_steps):
+        for robot in (0, 1):
+            node = model.step_nodes[k, robot]
+            torch.testing.assert_close(readout[:, 2 * k + robot, :width], embeddings[:, k, node], rtol=0, atol=0)
+
+
+def test_parallel_robots_need_as_many_action_nodes_per_robot(tiny_argg_settings):
+    topology = get_task_spec("TwoArmTransport").to_dict()
+    names = topology["node_names"]
+    order = [name for name in names[:18] if name != "robot1_finger2"] + ["robot1_finger2"]
+    config = ARGGConfig(**tiny_argg_settings, node_order=order, graph_topology=topology)
+    assert len(config.generation_steps()) == 18
+    topology["action_index"][names.index("robot1_finger2")] = 15  # still a carrier, still robot 1
+    topology["action_index"][names.index("robot0_finger2")] = 8  # now counted as robot 1's
+    with pytest.raises(ValueError, match="same number of action nodes per robot"):
+        ARGGConfig(**tiny_argg_settings, parallel_robots=True, graph_topology=topology)
+
+
 def test_parallel_robots_pair_the_arms_node_by_node(tiny_argg_settings):
     policy, _, _ = _transport_policy(tiny_argg_settings, parallel_robots=True)
     names = policy.config.graph_topology["node_names"]
@@ -251,12 +286,13 @@ def test_parallel_robots_teacher_forcing_is_causal_and_reproduced_by_generation(
     with torch.no_grad():
         base = model.readouts(clean, None, steps, encoding, film, graph)  # (B, 18, R): step k's nodes at 2k, 2k+1
         for k in (0, 3, 8):
-            changed = clean.clone()
-            changed[:, model.step_nodes[k, 1]] += 1.0  # robot 1's node of step k
-            moved = model.readouts(changed, None, steps, encoding, film, graph)
-            torch.testing.assert_close(moved[:, : 2 * k + 2], base[:, : 2 * k + 2], rtol=0, atol=0)
-            if k < 8:
-                assert (moved[:, 2 * k + 2 :] - base[:, 2 * k + 2 :]).abs().amax(-1).min() > 1e-6
+            for robot in (0, 1):
+                changed = clean.clone()
+                changed[:, model.step_nodes[k, robot]] += 1.0  # one robot's node of step k
+                moved = model.readouts(changed, None, steps, encoding, film, graph)
+                torch.testing.assert_close(moved[:, : 2 * k + 2], base[:, : 2 * k + 2], rtol=0, atol=0)
+                if k < 8:
+                    assert (moved[:, 2 * k + 2 :] - base[:, 2 * k + 2 :]).abs().amax(-1).min() > 1e-6
         forced = policy.teacher_forced(batch)  # (B, 18, H), in model.order
         generated = policy.sample({k: v for k, v in batch.items() if k.startswith("observation")}, teacher=clean)
     nodes = model.topology.actions_to_nodes(generated)
@@ -305,6 +341,29 @@ def test_save_and_load_give_bit_identical_actions(tiny, tmp_path):
     a = _chunk(policy, _observation(_processed(pre, raw)))
     b = _chunk(loaded, _observation(_processed(pre2, raw)))
     assert torch.equal(a, b)
+
+
+def test_inpainted_generation_fed_the_ground_truth_reproduces_teacher_forcing(
+    lift_random_dataset, make_tiny_argg, training_batch
+):
+    """With inpainting, the query node sees its executed step at inference as in training (not zeros)."""
+    torch.manual_seed(0)
+    policy, pre, _ = make_tiny_argg(lift_random_dataset, head="deterministic", inpaint_last_action=True)
+    policy.eval()
+    batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [10, 20, 50]))
+    known = policy.known_steps(batch["action_is_pad"])
+    assert known[:, 0].all()
+    forced = policy.teacher_forced(batch)  # (B, K, H)
+    teacher = policy.model.topology.actions_to_nodes(batch[ACTION])
+    with torch.no_grad():
+        generated = policy.sample(_observation(batch), known_actions=batch[ACTION], known=known, teacher=teacher)
+    torch.testing.assert_close(generated[:, 1:, :7].transpose(1, 2), forced[:, :7, 1:], rtol=1e-5, atol=1e-5)
+
+
+def test_sample_refuses_noise_of_the_wrong_shape(tiny_argg_settings):
+    policy, obs, _ = _transport_policy(tiny_argg_settings, head="diffusion", parallel_robots=True)
+    with pytest.raises(ValueError, match=r"noise must have shape \(2, 18, 8\)"):
+        policy.sample(obs, noise=torch.randn(2, 9, 8))
 
 
 @pytest.mark.parametrize("head", HEADS)
