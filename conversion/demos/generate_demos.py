@@ -8,6 +8,7 @@ in several processes (``--workers``) without changing the file.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from collections import Counter
@@ -18,6 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from conversion.demos.experts import expert_class, operators_for
+from conversion.demos.experts.base import GRIPPER_OPEN, Push
 from conversion.demos.robomimic_writer import DemoRecord, RobomimicWriter, make_env_args, robomimic_obs
 from conversion.parallel import ordered_map
 from lerobot_graphdiff.graph.spec import get_task_spec
@@ -39,6 +41,7 @@ class GenerationReport:
     total_steps: int
     seconds: float
     operators: dict[str, int] = field(default_factory=dict)
+    pushed: int = 0  # demos recorded from a push on (Operator.push_rate)
 
     @property
     def success_rate(self) -> float:
@@ -50,11 +53,12 @@ class GenerationReport:
 
     def summary(self) -> str:
         operators = ", ".join(f"{name} {count}" for name, count in self.operators.items())
+        pushed = f"\npushed: {self.pushed} demos start where a push left the arm" if self.pushed else ""
         return (
             f"{self.num_demos} {self.task} demos ({self.style}, {self.total_steps} steps) -> {self.output}\n"
             f"expert success rate: {self.num_demos}/{self.attempts} = {100 * self.success_rate:.1f}%\n"
             f"speed: {self.demos_per_second:.2f} demos/s ({self.seconds:.1f} s)\n"
-            f"operators: {operators}"
+            f"operators: {operators}{pushed}"
         )
 
 
@@ -75,27 +79,42 @@ def observe(env) -> dict:
 
 
 def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: float, max_steps: int):
-    """Reset the env (placements come from np.random) and roll one episode out; returns (DemoRecord, success)."""
+    """Reset the env (placements come from np.random) and roll one episode out; returns (DemoRecord, success).
+
+    With a :class:`~conversion.demos.experts.base.Push` drawn for the episode (``Operator.push_rate``), the
+    steps up to its end are not recorded: the demo starts at the pushed state (``ep_meta["pushed_at"]`` its step).
+    """
     env.reset()
     obs = observe(env)
     demo = DemoRecord(model_file=env.sim.model.get_xml())
     demo.ep_meta = dict(env.get_ep_meta()) if hasattr(env, "get_ep_meta") else {}
     expert.reset(obs)
+    push = Push.draw(expert.operator, num_robots, rng)
+    gripper = np.full(num_robots, GRIPPER_OPEN)
     current = robomimic_obs(obs, num_robots)
     successes_in_a_row = 0
-    for _ in range(max_steps):
+    for step in range(max_steps):
         state = env.sim.get_state().flatten()
-        action = expert.policy(obs)
-        if noise > 0:
-            arm_dims = np.ones(action.shape, dtype=bool)
-            arm_dims[6::7] = False  # every 7th entry is a gripper command
-            action = np.where(arm_dims, action + rng.normal(0.0, noise, action.shape), action)
+        pushed = push is not None and push.covers(step)
+        if pushed:
+            action = push.action(gripper)
+        else:
+            action = expert.policy(obs)
+            if noise > 0:
+                arm_dims = np.ones(action.shape, dtype=bool)
+                arm_dims[6::7] = False  # every 7th entry is a gripper command
+                action = np.where(arm_dims, action + rng.normal(0.0, noise, action.shape), action)
         action = np.clip(action, -1.0, 1.0)
+        gripper = action[6::7].copy()
         _, reward, _, _ = env.step(action)
         obs = observe(env)
         following = robomimic_obs(obs, num_robots)
-        demo.add_step(state, current, action, reward, following)
-        current = following
+        current_before, current = current, following
+        if pushed:
+            if not push.covers(step + 1):  # the recording starts from the state the push left
+                demo = DemoRecord(model_file=demo.model_file, ep_meta={**demo.ep_meta, "pushed_at": push.start})
+            continue
+        demo.add_step(state, current_before, action, reward, following)
         successes_in_a_row = successes_in_a_row + 1 if env._check_success() else 0
         if successes_in_a_row >= SUCCESS_HOLD_STEPS:
             return demo, True
@@ -109,9 +128,11 @@ class _AttemptRunner:
     file is the same whatever the number of workers. One runner (with its env) lives in each worker process.
     """
 
-    def __init__(self, task: str, style: str, seed: int, noise: float):
+    def __init__(self, task: str, style: str, seed: int, noise: float, push_rate: float | None = None):
         self.env = make_task_env(task, controller=OSC_POSE)
         self.operators = operators_for(task, style)
+        if push_rate is not None:
+            self.operators = tuple(dataclasses.replace(op, push_rate=push_rate) for op in self.operators)
         self.expert_cls = expert_class(task)
         self.num_robots = get_task_spec(task).num_robots
         self.seed, self.noise = seed, noise
@@ -142,6 +163,7 @@ def generate_demos(
     max_attempts: int | None = None,
     progress: bool = True,
     workers: int = 1,
+    push_rate: float | None = None,
 ) -> GenerationReport:
     """Write ``num_demos`` successful scripted demos of ``task`` to ``output`` (robomimic v1.5 low-dim layout).
 
@@ -149,7 +171,8 @@ def generate_demos(
     style's operators; the demos are the first ``num_demos`` successful attempts, so a file is reproducible and
     the same for any number of ``workers`` (processes running attempts side by side). Failed attempts are
     discarded; after ``max_attempts`` (default ``3 * num_demos + 10``) a RuntimeError is raised and no file is
-    written.
+    written. ``push_rate`` (default: each operator's own) is the share of attempts recorded from a push on
+    (:class:`~conversion.demos.experts.base.Push`).
     """
     import robosuite
 
@@ -157,15 +180,17 @@ def generate_demos(
         raise ValueError(f"num_demos must be >= 1, got {num_demos}")
     if noise < 0:
         raise ValueError(f"noise must be >= 0, got {noise}")
+    if push_rate is not None and not 0.0 <= push_rate <= 1.0:
+        raise ValueError(f"push_rate must be in [0, 1], got {push_rate}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     operators_for(task, style)  # an unknown task or style fails here, before any process starts
     max_attempts = max_attempts if max_attempts is not None else 3 * num_demos + 10
     env_args = make_env_args(task, robosuite.__version__, base_env_kwargs(task, OSC_POSE))
     used = Counter()
-    attempts = total_steps = 0
+    attempts = total_steps = pushed = 0
     start = time.perf_counter()
-    runner = functools.partial(_AttemptRunner, task, style, seed, noise)
+    runner = functools.partial(_AttemptRunner, task, style, seed, noise, push_rate)
     outcomes = ordered_map(runner, range(max_attempts), workers)
     try:
         with (
@@ -184,10 +209,11 @@ def generate_demos(
                     writer.add_demo(demo)
                     used[demo.ep_meta["operator"]] += 1
                     total_steps += len(demo)
+                    pushed += "pushed_at" in demo.ep_meta
                     bar.update(1)
                 bar.set_postfix(success=f"{writer.num_demos}/{attempts}")
     finally:
         outcomes.close()
     return GenerationReport(
-        task, style, Path(output), num_demos, attempts, total_steps, time.perf_counter() - start, dict(used)
+        task, style, Path(output), num_demos, attempts, total_steps, time.perf_counter() - start, dict(used), pushed
     )

@@ -1,8 +1,8 @@
 """``graphdiff-demos``: scripted-expert demonstrations written in robomimic's v1.5 low-dim hdf5 layout.
 
 The demos come from :func:`conversion.demos.generate_demos.generate_demos`; this command prints its report.
-Exit codes: 0 done, 1 the expert succeeded in too few attempts (or a bad ``--num-demos`` / ``--noise``), 130
-interrupted (Ctrl-C or SIGTERM: nothing written).
+Exit codes: 0 done, 1 the expert succeeded in too few attempts (or a bad ``--num-demos`` / ``--noise`` /
+``--push-rate``), 130 interrupted (Ctrl-C or SIGTERM: nothing written).
 """
 
 from __future__ import annotations
@@ -26,6 +26,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="base seed: the same seed gives the same file")
     parser.add_argument("--noise", type=float, default=0.0, help="std of Gaussian noise on the arm action dims")
     parser.add_argument("--style", choices=STYLES, default="ph", help="ph: one proficient operator, mh: several")
+    parser.add_argument(
+        "--push-rate",
+        type=float,
+        default=None,
+        help="share of demos recorded from a push off the expert's path on (default: the operators' own)",
+    )
     parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many episodes")
     parser.add_argument(
         "--workers", type=positive_int, default=1, help="processes running episodes side by side (the file is the same)"
@@ -50,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             args.style,
             args.max_attempts,
             workers=args.workers,
+            push_rate=args.push_rate,
         )
     except (RuntimeError, ValueError) as err:
         print(f"graphdiff-demos: error: {err}", file=sys.stderr)

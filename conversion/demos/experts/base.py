@@ -47,6 +47,11 @@ class Operator:
     regrasp_rate: share of episodes in which the operator first closes the gripper on nothing beside the grasp
         point, opens it and grasps again (experts that support it: Square), so the demos show the way back from
         a missed grasp, which a policy otherwise never sees.
+    push_rate: share of episodes recorded from a push on (see :class:`Push`): at a step drawn in
+        ``push_window``, the arms are driven off the expert's path for ``push_steps`` steps by a constant random
+        command (translation and yaw entries drawn with standard deviation ``push_scale``; the grippers hold
+        their command); the demo starts where the push ends, so it shows the expert's way back from the
+        centimetre drifts a policy makes, with the expert's own actions as labels.
     """
 
     name: str
@@ -61,6 +66,44 @@ class Operator:
     close_steps: int = 12
     lift_height: float = 0.15
     regrasp_rate: float = 0.0
+    push_rate: float = 0.0
+    push_window: tuple[int, int] = (10, 150)
+    push_steps: int = 6
+    push_scale: float = 0.15
+
+
+# The OSC_POSE entries a push drives (per robot: dx, dy, dz, rz); rx and ry stay 0, the gripper holds its command.
+PUSHED_ENTRIES = (0, 1, 2, 5)
+
+
+@dataclass(frozen=True)
+class Push:
+    """A push of the arms off the expert's path: from step ``start`` on, ``steps`` steps of ``command`` (R, 7)
+    instead of the expert's actions, the grippers holding the command they had."""
+
+    start: int
+    steps: int
+    command: np.ndarray
+
+    def covers(self, step: int) -> bool:
+        return self.start <= step < self.start + self.steps
+
+    def action(self, gripper: np.ndarray) -> np.ndarray:
+        """The push's action for one step, the grippers at ``gripper`` (R,)."""
+        command = self.command.copy()
+        command[:, -1] = gripper
+        return command.reshape(-1)
+
+    @staticmethod
+    def draw(operator: Operator, num_robots: int, rng: np.random.Generator) -> Push | None:
+        """This episode's push, with probability ``operator.push_rate`` (no draw at all at rate 0, so demo files
+        without pushes stay the same)."""
+        if operator.push_rate <= 0 or rng.uniform() >= operator.push_rate:
+            return None
+        low, high = operator.push_window
+        command = np.zeros((num_robots, 7))
+        command[:, PUSHED_ENTRIES] = rng.normal(0.0, operator.push_scale, (num_robots, len(PUSHED_ENTRIES)))
+        return Push(int(rng.integers(low, high + 1)), operator.push_steps, np.clip(command, -1.0, 1.0))
 
 
 @dataclass(frozen=True)

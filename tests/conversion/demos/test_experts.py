@@ -1,4 +1,5 @@
-"""Experts: Lift's jittered hover point and its correction on the way down; Square's missed grasp and regrasp."""
+"""Experts: Lift's jittered hover point and its correction on the way down; Square's missed grasp and regrasp; demos
+recorded from a push off the expert's path."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import dataclasses
 import numpy as np
 
 from conversion.demos.experts import operators_for
+from conversion.demos.experts.base import PUSHED_ENTRIES, Push
 from conversion.demos.experts.lift import LiftExpert
 from conversion.demos.experts.square import MISS_HEIGHT, MISS_SIDEWAYS, SquareExpert
 from conversion.demos.generate_demos import _episode_seed, observe, run_episode
@@ -73,3 +75,39 @@ def test_a_square_regrasp_closes_on_nothing_above_the_handle_then_grasps_and_pla
         assert success, "the expert did not place the nut after its missed grasp"
     finally:
         env.close()
+
+
+def test_a_pushed_demo_starts_centimetres_off_the_experts_path_and_the_expert_recovers():
+    """``push_rate=1``: from the same reset as the unpushed run, the demo starts where the push left the arm,
+    centimetres from where the unpushed run was at that step; the expert still places the nut, and neither the
+    steps before the push nor the push itself are recorded."""
+    operator = operators_for("NutAssemblySquare", "ph")[0]
+    pushed_operator = dataclasses.replace(operator, push_rate=1.0)
+    push = Push.draw(pushed_operator, 1, np.random.default_rng([0, 1, 1]))
+    env = make_task_env("NutAssemblySquare", controller=OSC_POSE)
+    try:
+        runs = []
+        for op in (operator, pushed_operator):
+            np.random.seed(_episode_seed(0, 1))
+            expert = SquareExpert(env, op)
+            runs.append(run_episode(env, expert, 1, np.random.default_rng([0, 1, 1]), 0.0, SquareExpert.max_steps))
+    finally:
+        env.close()
+    (clean, clean_success), (pushed, pushed_success) = runs
+    assert clean_success and pushed_success
+    assert pushed.ep_meta["pushed_at"] == push.start and "pushed_at" not in clean.ep_meta
+    end = push.start + push.steps
+    offset = pushed.obs[0]["robot0_eef_pos"] - clean.obs[end]["robot0_eef_pos"]
+    assert np.linalg.norm(offset) > 0.01, offset
+    entries = list(PUSHED_ENTRIES)
+    assert not any(np.allclose(action[entries], push.command[0, entries]) for action in pushed.actions)
+
+
+def test_no_push_draws_nothing_from_the_episode_generator():
+    """At ``push_rate=0`` the generator is untouched, so demo files made before pushes existed stay the same."""
+    operator = operators_for("NutAssemblySquare", "ph")[0]
+    rng = np.random.default_rng(5)
+    assert Push.draw(operator, 1, rng) is None
+    assert rng.uniform() == np.random.default_rng(5).uniform()
+    command = Push.draw(dataclasses.replace(operator, push_rate=1.0), 2, np.random.default_rng(5)).command
+    assert command.shape == (2, 7) and not command[:, [3, 4, 6]].any() and command[:, list(PUSHED_ENTRIES)].all()

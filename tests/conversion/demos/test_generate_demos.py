@@ -210,3 +210,26 @@ def test_no_workers_is_refused_before_anything_is_written(tmp_path):
     with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
         generate_demos("Lift", 1, tmp_path / "demos.hdf5", workers=0, progress=False)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_pushed_square_demos_are_marked_and_convert_with_their_joint_tracking(tmp_path):
+    """``push_rate=1``: each demo starts from its push (``ep_meta["pushed_at"]``, counted in the report) and converts
+    like any robomimic file, its open-loop replay tracking the recorded joints."""
+    from conversion.to_lerobot.convert import convert_robomimic_file
+
+    output = tmp_path / "pushed.hdf5"
+    report = generate_demos("NutAssemblySquare", 2, output, seed=0, progress=False, push_rate=1.0)
+    with h5py.File(output, "r") as h5:
+        metas = [json.loads(h5["data"][key].attrs["ep_meta"]) for key in ("demo_0", "demo_1")]
+        lengths = [h5["data"][key]["actions"].shape[0] for key in ("demo_0", "demo_1")]
+    assert report.pushed == 2 and all(meta["pushed_at"] >= 10 for meta in metas)
+    assert "pushed: 2 demos" in report.summary()
+    converted = convert_robomimic_file(output, tmp_path / "dataset", verify=True, progress=False)
+    assert converted.num_frames == sum(lengths)
+    assert converted.verify["mean_tracking_error"] < 0.01
+
+
+def test_push_rate_outside_0_1_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ValueError, match=r"push_rate must be in \[0, 1\], got 1.5"):
+        generate_demos("Lift", 1, tmp_path / "x.hdf5", push_rate=1.5, progress=False)
+    assert list(tmp_path.iterdir()) == []
