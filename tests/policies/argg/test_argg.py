@@ -131,10 +131,7 @@ def test_teacher_forcing_is_causal(tiny):
     policy, pre, _, raw = tiny
     batch = _processed(pre, raw)
     model = policy.model.eval()
-    graph = model.topology.graph()
-    encoding = model.encoder(batch, model.topology, graph)
-    film = model.film(encoding.graph)
-    clean = model.topology.actions_to_nodes(batch[ACTION])
+    graph, encoding, film, clean = _readout_inputs(model, batch)
     steps = torch.arange(model.num_steps)
     with torch.no_grad():
         base = model.readouts(clean, None, steps, encoding, film, graph)
@@ -188,6 +185,14 @@ def _count_generator_calls(policy, batch) -> int:
     return len(calls)
 
 
+def _readout_inputs(model, batch):
+    """What ``model.readouts`` takes besides the steps: the graph, the observation encoding, its FiLM and the
+    batch's node trajectories."""
+    graph = model.topology.graph()
+    encoding = model.encoder(batch, model.topology, graph)
+    return graph, encoding, model.film(encoding.graph), model.topology.actions_to_nodes(batch[ACTION])
+
+
 def _transport_policy(settings: dict, **overrides) -> tuple[ARGGPolicy, dict, dict]:
     """A tiny TwoArmTransport ARGG (eval mode) with a random observation and a random training batch."""
     spec = get_task_spec("TwoArmTransport")
@@ -225,10 +230,7 @@ def test_parallel_robots_readouts_are_their_query_nodes_embeddings(tiny_argg_set
     torch.manual_seed(0)
     policy, _, batch = _transport_policy(tiny_argg_settings, parallel_robots=True)
     model = policy.model
-    graph = model.topology.graph()
-    encoding = model.encoder(batch, model.topology, graph)
-    film = model.film(encoding.graph)
-    clean = model.topology.actions_to_nodes(batch[ACTION])
+    graph, encoding, film, clean = _readout_inputs(model, batch)
     captured = []
     handle = model.generator.register_forward_hook(lambda module, args, out: captured.append(out))
     steps = torch.arange(model.num_steps)
@@ -278,10 +280,7 @@ def test_parallel_robots_teacher_forcing_is_causal_and_reproduced_by_generation(
     torch.manual_seed(0)
     policy, _, batch = _transport_policy(tiny_argg_settings, parallel_robots=True)
     model = policy.model
-    graph = model.topology.graph()
-    encoding = model.encoder(batch, model.topology, graph)
-    film = model.film(encoding.graph)
-    clean = model.topology.actions_to_nodes(batch[ACTION])
+    graph, encoding, film, clean = _readout_inputs(model, batch)
     steps = torch.arange(model.num_steps)
     with torch.no_grad():
         base = model.readouts(clean, None, steps, encoding, film, graph)  # (B, 18, R): step k's nodes at 2k, 2k+1
