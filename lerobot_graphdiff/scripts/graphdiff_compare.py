@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the graph policy's (and the equal-steps diffusion run's); default: the config's steps",
     )
-    parser.add_argument("--num-demos", type=int, default=None)
+    parser.add_argument("--num-demos", type=int, default=None, help=FULL.demos_help())
     parser.add_argument("--eval-episodes", type=int, default=None)
     parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
     parser.add_argument(
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     size = QUICK if args.quick else FULL
-    num_demos = args.num_demos or size.num_demos
+    num_demos = args.num_demos or size.demos_for(args.task)
     episodes = args.eval_episodes or size.eval_episodes
     config = resolve_config(parser, args.config, args.policy, args.task)
     steps = args.train_steps or size.steps_for(config)

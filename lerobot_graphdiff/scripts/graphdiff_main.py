@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config", type=Path, default=None, help="lerobot-train JSON config (default: configs/<policy>_<task>.json)"
     )
     parser.add_argument("--train-steps", type=int, default=None, help="default: the config's steps")
-    parser.add_argument("--num-demos", type=int, default=None)
+    parser.add_argument("--num-demos", type=int, default=None, help=main_job.FULL.demos_help())
     parser.add_argument("--eval-episodes", type=int, default=None)
     parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
     parser.add_argument("--train-seed", type=int, default=None, help="training seed (default: the config's seed)")
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     size = main_job.QUICK if args.quick else main_job.FULL
-    num_demos = args.num_demos or size.num_demos
+    num_demos = args.num_demos or size.demos_for(args.task)
     episodes = args.eval_episodes or size.eval_episodes
     config = resolve_config(parser, args.config, args.policy, args.task)
     steps = args.train_steps or size.steps_for(config)
