@@ -113,6 +113,7 @@ def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: f
         if pushed:
             if not push.covers(step + 1):  # the recording starts from the state the push left
                 demo = DemoRecord(model_file=demo.model_file, ep_meta={**demo.ep_meta, "pushed_at": push.start})
+                successes_in_a_row = 0
             continue
         demo.add_step(state, current_before, action, reward, following)
         successes_in_a_row = successes_in_a_row + 1 if env._check_success() else 0

@@ -31,7 +31,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -113,7 +113,7 @@ class JobSize:
     eval_batch_size: int
     episode_length: int | None  # None: the env's default (robomimic's rollout horizon)
     policy_overrides: tuple[str, ...] = ()
-    task_demos: dict[str, int] = field(default_factory=dict)  # tasks whose demo count is not ``num_demos``
+    task_demos: tuple[tuple[str, int], ...] = ()  # (task, demos) where a task's count is not ``num_demos``
 
     def steps_for(self, config: Path) -> int:
         """Training steps at this size with lerobot-train JSON ``config``."""
@@ -121,11 +121,11 @@ class JobSize:
 
     def demos_for(self, task: str) -> int:
         """Demos a job of this size generates for ``task``."""
-        return self.task_demos.get(task, self.num_demos)
+        return dict(self.task_demos).get(task, self.num_demos)
 
     def demos_help(self) -> str:
         """The ``--num-demos`` help line of the commands that run jobs of this size."""
-        per_task = "".join(f"; {task}: {count}" for task, count in self.task_demos.items())
+        per_task = "".join(f"; {task}: {count}" for task, count in self.task_demos)
         return f"scripted demos to generate (default: {self.num_demos}{per_task})"
 
 
@@ -139,7 +139,7 @@ FULL = JobSize(
     episode_length=None,
     policy_overrides=(),
     # Square: 52 % with 200 demos, 64 % with 400 at the same 40000 steps (docs/results.md).
-    task_demos={"NutAssemblySquare": 400},
+    task_demos=(("NutAssemblySquare", 400),),
 )
 QUICK = JobSize(
     num_demos=2,  # the fewest with a held-out demo (robomimic's 90/10 split keeps one)

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--push-rate",
         type=float,
         default=None,
-        help="share of demos recorded from a push off the expert's path on (default: the operators' own)",
+        help="share of attempts recorded from a push off the expert's path on (default: the operators' own)",
     )
     parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many episodes")
     parser.add_argument(
