@@ -109,13 +109,14 @@ def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: f
         _, reward, _, _ = env.step(action)
         obs = observe(env)
         following = robomimic_obs(obs, num_robots)
-        current_before, current = current, following
         if pushed:
+            current = following
             if not push.covers(step + 1):  # the recording starts from the state the push left
                 demo = DemoRecord(model_file=demo.model_file, ep_meta={**demo.ep_meta, "pushed_at": push.start})
                 successes_in_a_row = 0
             continue
-        demo.add_step(state, current_before, action, reward, following)
+        demo.add_step(state, current, action, reward, following)
+        current = following
         successes_in_a_row = successes_in_a_row + 1 if env._check_success() else 0
         if successes_in_a_row >= SUCCESS_HOLD_STEPS:
             return demo, True

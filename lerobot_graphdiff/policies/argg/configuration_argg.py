@@ -22,8 +22,9 @@ class ARGGConfig(GraphPolicyConfig):
     trajectories of the nodes generated before it, and which node(s) it generates; the nodes not generated yet carry
     no trajectory. It is the reverse of an absorbing chain that removes robot nodes from the end-effector inwards.
     Training is teacher forcing over every step of that chain (or ``loss_steps`` of them) in one batched pass. The
-    fields shared with the other graph policies are documented in :class:`~lerobot_graphdiff.policies.graph_config.GraphPolicyConfig`; the
-    denoising schedule there is used by the ``diffusion`` head only.
+    fields shared with the other graph policies are documented in
+    :class:`~lerobot_graphdiff.policies.graph_config.GraphPolicyConfig`; the denoising schedule there is used by the
+    ``diffusion`` head only.
 
     Args:
         head: what predicts a node's H-step trajectory from its embedding:

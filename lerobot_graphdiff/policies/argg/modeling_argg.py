@@ -312,14 +312,14 @@ class ARGGPolicy(GraphPolicy):
             )
         if self.config.head == "diffusion":
             self.noise_scheduler.set_timesteps(self.num_inference_steps)  # once per chunk, shared by every node
-        per_step = model.step_nodes.shape[1]
+        per_step_noise = None if noise is None else noise.view(b, model.num_steps, -1, self.config.horizon)
         for step in range(model.num_steps):
             nodes = model.step_nodes[step]  # (Q,)
             readout = model.readouts(values, known, model.order.new_tensor([step]), encoding, film, graph)  # (B, Q, R)
             if self.config.head == "deterministic":
                 trajectory = model.head(readout).float()
             else:
-                initial = None if noise is None else noise[:, step * per_step : (step + 1) * per_step]
+                initial = None if per_step_noise is None else per_step_noise[:, step]  # (B, Q, H)
                 trajectory = self._denoise(readout, initial, known, clamp, nodes)
             if clamp is not None:
                 trajectory = torch.where(known.unsqueeze(1), clamp[:, nodes], trajectory)
