@@ -37,6 +37,9 @@ ATTR_ENV_ARGS = "env_args"
 ATTR_NUM_SAMPLES = "num_samples"
 ATTR_MODEL_FILE = "model_file"
 ATTR_EP_META = "ep_meta"
+# This project's ep_meta entry of a demo recorded from a push on (conversion.demos.experts.base.Push): the step
+# the push started at. Such a demo's first state is mid-episode, not a reset.
+EP_META_PUSHED_AT = "pushed_at"
 # The keys of the env_args dict.
 ENV_NAME = "env_name"
 ENV_VERSION = "env_version"

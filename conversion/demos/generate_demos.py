@@ -22,6 +22,7 @@ from conversion.demos.experts import expert_class, operators_for
 from conversion.demos.experts.base import GRIPPER_OPEN, Push
 from conversion.demos.robomimic_writer import DemoRecord, RobomimicWriter, make_env_args, robomimic_obs
 from conversion.parallel import ordered_map
+from conversion.robomimic_layout import EP_META_PUSHED_AT
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_task_env
 
@@ -112,7 +113,7 @@ def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: f
         if pushed:
             current = following
             if not push.covers(step + 1):  # the recording starts from the state the push left
-                demo = DemoRecord(model_file=demo.model_file, ep_meta={**demo.ep_meta, "pushed_at": push.start})
+                demo = DemoRecord(model_file=demo.model_file, ep_meta={**demo.ep_meta, EP_META_PUSHED_AT: push.start})
                 successes_in_a_row = 0
             continue
         demo.add_step(state, current, action, reward, following)
@@ -211,7 +212,7 @@ def generate_demos(
                     writer.add_demo(demo)
                     used[demo.ep_meta["operator"]] += 1
                     total_steps += len(demo)
-                    pushed += "pushed_at" in demo.ep_meta
+                    pushed += EP_META_PUSHED_AT in demo.ep_meta
                     bar.update(1)
                 bar.set_postfix(success=f"{writer.num_demos}/{attempts}")
     finally:

@@ -18,6 +18,7 @@ import numpy as np
 from conversion.robomimic_layout import (
     ACTIONS,
     ATTR_ENV_ARGS,
+    ATTR_EP_META,
     ATTR_MODEL_FILE,
     DATA_GROUP,
     DEMO_PREFIX,
@@ -53,6 +54,7 @@ class RobomimicDemo:
     model_file: str
     next_obs: dict[str, np.ndarray] = field(default_factory=dict)
     obs_shapes: dict[str, tuple[int, ...]] = field(default_factory=dict)  # "obs/<k>", "next_obs/<k>" -> shape
+    ep_meta: dict = field(default_factory=dict)  # the ep_meta attribute ({} where a file has none)
 
     @property
     def num_frames(self) -> int:
@@ -167,7 +169,24 @@ class RobomimicFile:
         observations = self._observations(group, name, len(states))
         next_obs = {k.split("/", 1)[1]: v for k, v in observations.items() if k.startswith(f"{NEXT_OBS}/")}
         shapes = {k: v.shape for k, v in observations.items()}
-        return RobomimicDemo(name, states, actions, str(model_file), next_obs, shapes)
+        return RobomimicDemo(name, states, actions, str(model_file), next_obs, shapes, self._ep_meta(group, name))
+
+    def _ep_meta(self, group, name: str) -> dict:
+        """The demo's ``ep_meta`` attribute as a dict ({} when absent, as in robomimic files before v1.5)."""
+        raw = group.attrs.get(ATTR_EP_META)
+        if raw is None:
+            return {}
+        try:
+            meta = json.loads(raw)
+        except (TypeError, ValueError) as err:
+            raise RobomimicFormatError(
+                self.path, f"{ATTR_EP_META} is not JSON: {err}", demo=name, key=f"attrs/{ATTR_EP_META}"
+            ) from None
+        if not isinstance(meta, dict):
+            raise RobomimicFormatError(
+                self.path, f"{ATTR_EP_META} is not a JSON object", demo=name, key=f"attrs/{ATTR_EP_META}"
+            )
+        return meta
 
     def _finite_array(self, group, name: str, key: str) -> np.ndarray:
         """``group[key]`` as float64; raises if it is missing or holds NaN/inf (naming the first bad step)."""

@@ -99,6 +99,7 @@ def _unstable_warning_count(sim) -> int:
 
 def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[tuple[np.ndarray, str]]:
     """(first state, model XML) of every demo of a robomimic file of ``task`` (in its demo order), read once."""
+    from conversion.robomimic_layout import EP_META_PUSHED_AT
     from conversion.to_lerobot.robomimic_reader import RobomimicFile
 
     with RobomimicFile(path) as source:
@@ -108,7 +109,18 @@ def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[t
         if not names:
             raise ValueError(f"{path}: no demos to start episodes from (filter {filter_key!r})")
         demos = [source.read_demo(name) for name in names]
-    return [(demo.states[0], demo.model_file) for demo in demos]
+    # A demo recorded from a push on (graphdiff-demos --push-rate) starts mid-episode, not at a reset.
+    resets = [demo for demo in demos if EP_META_PUSHED_AT not in demo.ep_meta]
+    if not resets:
+        raise ValueError(
+            f"{path}: every demo (filter {filter_key!r}) starts where a push left the arm (ep_meta "
+            f"{EP_META_PUSHED_AT!r}), not at a reset: none can start an episode"
+        )
+    if len(resets) < len(demos):
+        logger.info(
+            "%s: %d demos recorded from a push on skipped (they start mid-episode)", path, len(demos) - len(resets)
+        )
+    return [(demo.states[0], demo.model_file) for demo in resets]
 
 
 class RobosuiteGraphEnv(gym.Env):
@@ -129,7 +141,8 @@ class RobosuiteGraphEnv(gym.Env):
             soft reset (a few ms; re-samples object placements and robot init noise only).
         init_states: a robomimic hdf5 file: ``reset(seed=s)`` starts from demo number ``s mod n`` of the file
             (its ``model_file`` and first state, in the file's demo order), as robomimic evaluates from dataset
-            states; ``init_states_filter`` restricts the demos to a mask (e.g. "valid").
+            states; ``init_states_filter`` restricts the demos to a mask (e.g. "valid"). Demos recorded from a
+            push on (``ep_meta["pushed_at"]``) are left out: their first state is mid-episode.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_FREQ}

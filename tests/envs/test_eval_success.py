@@ -4,6 +4,10 @@ never acts does not."""
 
 from __future__ import annotations
 
+import json
+import shutil
+
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -115,3 +119,23 @@ def test_init_states_must_be_a_file_of_the_task(lift_demo_file, tmp_path):
 
     with pytest.raises(ValueError, match="holds Lift demos"):
         RobosuiteGraphEnv("NutAssemblySquare", render_mode=None, init_states=str(lift_demo_file))
+
+
+def test_init_states_leave_out_demos_that_start_where_a_push_left_the_arm(lift_demo_file, tmp_path):
+    """A pushed demo's first state is mid-episode: it cannot start an evaluation episode."""
+    from lerobot_graphdiff.envs.robosuite_env import _read_initial_states
+
+    copy = tmp_path / "pushed.hdf5"
+    shutil.copy(lift_demo_file, copy)
+    with h5py.File(copy, "r+") as h5:
+        names = sorted(h5["data"], key=lambda k: int(k.split("_")[1]))
+        h5["data"][names[0]].attrs["ep_meta"] = json.dumps({"pushed_at": 40})
+        second_start = h5["data"][names[1]]["states"][0]
+    starts = _read_initial_states(str(copy), None, "Lift")
+    assert len(starts) == len(names) - 1
+    np.testing.assert_array_equal(starts[0][0], second_start)
+    with h5py.File(copy, "r+") as h5:
+        for name in names:
+            h5["data"][name].attrs["ep_meta"] = json.dumps({"pushed_at": 40})
+    with pytest.raises(ValueError, match="every demo .* starts where a push left the arm"):
+        _read_initial_states(str(copy), None, "Lift")

@@ -64,13 +64,9 @@ def test_a_full_job_trains_for_the_steps_its_config_holds(config):
     assert FULL.steps_for(config) == steps and QUICK.steps_for(config) == QUICK.train_steps != steps
 
 
-def test_square_jobs_generate_their_measured_demo_count_and_the_commands_say_so():
-    from lerobot_graphdiff.scripts import graphdiff_compare, graphdiff_main
-
+def test_square_jobs_generate_their_measured_demo_count():
     assert FULL.demos_for("NutAssemblySquare") == 400 and FULL.demos_for("Lift") == FULL.num_demos == 200
     assert QUICK.demos_for("NutAssemblySquare") == QUICK.num_demos == 2
-    for parser in (graphdiff_main.build_parser(), graphdiff_compare.build_parser()):
-        assert "default: 200; NutAssemblySquare: 400" in " ".join(parser.format_help().split())
 
 
 @pytest.mark.parametrize("steps", [None, 0, "8000", 1.5])

@@ -1,13 +1,13 @@
-"""graphdiff-main's options: the output directory it refuses, and the config that --policy, --task and --config
-choose (the stages stubbed: nothing is trained)."""
+"""graphdiff-main's options: the output directory it refuses, the config that --policy, --task and --config
+choose, and the demo count a job generates, also graphdiff-compare's (the stages stubbed: nothing is trained)."""
 
 import json
 from pathlib import Path
 
 import pytest
 
-from lerobot_graphdiff.pipelines import main_job
-from lerobot_graphdiff.scripts import graphdiff_main
+from lerobot_graphdiff.pipelines import compare, main_job
+from lerobot_graphdiff.scripts import graphdiff_compare, graphdiff_main
 
 
 class _Stop(Exception):
@@ -106,3 +106,29 @@ def test_a_config_of_another_policy_type_is_refused(captured_training, tmp_path,
     assert "pass --policy diffusion" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         graphdiff_main.main(["--task", "Square"])
+
+
+@pytest.mark.parametrize(
+    "script, pipeline", [(graphdiff_main, main_job), (graphdiff_compare, compare)], ids=["main", "compare"]
+)
+@pytest.mark.parametrize(
+    "task, options, demos",
+    [("NutAssemblySquare", [], 400), ("Lift", [], 200), ("NutAssemblySquare", ["--num-demos", "7"], 7)],
+)
+def test_a_job_generates_its_tasks_demo_count_unless_told(
+    tmp_path, monkeypatch, capsys, script, pipeline, task, options, demos
+):
+    """Square's default is its measured 400 demos, the others' 200, in both commands and in their --help."""
+    seen = {}
+
+    def record_and_stop(task, num_demos, out, num_stages=4):
+        seen["num_demos"] = num_demos
+        raise _Stop
+
+    monkeypatch.setattr(pipeline, "prepare_data", record_and_stop)
+    with pytest.raises(_Stop):
+        script.main(["--task", task, "--policy", "argg", "--output-dir", str(tmp_path / "job"), *options])
+    assert seen["num_demos"] == demos
+    with pytest.raises(SystemExit):
+        script.main(["--help"])
+    assert "default: 200; NutAssemblySquare: 400" in " ".join(capsys.readouterr().out.split())

@@ -29,12 +29,13 @@ ROBOT_OBS_DIMS = {
     "gripper_qvel": 2,
 }
 OBJECT_OBS_DIMS = {"Lift": 10, "NutAssemblySquare": 14, "TwoArmTransport": 41}
-# (task, num_demos, seed, style) of the files generated once per session.
+# (task, num_demos, seed, style, push_rate) of the files generated once per session.
 GENERATED = {
-    "lift_ph": ("Lift", 2, 0, "ph"),
-    "lift_mh": ("Lift", 3, 1, "mh"),
-    "square_mh": ("NutAssemblySquare", 2, 0, "mh"),
-    "transport_ph": ("TwoArmTransport", 1, 0, "ph"),  # ~600 steps: one demo only
+    "lift_ph": ("Lift", 2, 0, "ph", None),
+    "lift_mh": ("Lift", 3, 1, "mh", None),
+    "square_mh": ("NutAssemblySquare", 2, 0, "mh", None),
+    "square_pushed": ("NutAssemblySquare", 2, 0, "ph", 1.0),  # every demo recorded from a push on
+    "transport_ph": ("TwoArmTransport", 1, 0, "ph", None),  # ~600 steps: one demo only
 }
 
 
@@ -42,10 +43,14 @@ GENERATED = {
 def demo_files(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("demos")
     files = {}
-    for name, (task, num_demos, seed, style) in GENERATED.items():
+    for name, (task, num_demos, seed, style, push_rate) in GENERATED.items():
         files[name] = root / f"{name}.hdf5"
-        report = generate_demos(task, num_demos, files[name], seed=seed, style=style, progress=False)
+        report = generate_demos(
+            task, num_demos, files[name], seed=seed, style=style, progress=False, push_rate=push_rate
+        )
         assert report.num_demos == num_demos and report.attempts >= num_demos
+        assert report.pushed == (num_demos if push_rate == 1.0 else 0)
+        assert ("pushed:" in report.summary()) == bool(report.pushed)
     return files
 
 
@@ -57,7 +62,7 @@ def demo_keys(h5: h5py.File) -> list[str]:
 def test_file_has_robomimic_layout(demo_files, name):
     import robosuite
 
-    task, num_demos, _, _ = GENERATED[name]
+    task, num_demos, *_ = GENERATED[name]
     with h5py.File(demo_files[name], "r") as h5:
         data = h5["data"]
         env_args = json.loads(data.attrs["env_args"])
@@ -212,21 +217,21 @@ def test_no_workers_is_refused_before_anything_is_written(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_pushed_square_demos_are_marked_and_convert_with_their_joint_tracking(tmp_path):
-    """``push_rate=1``: each demo starts from its push (``ep_meta["pushed_at"]``, counted in the report) and converts
-    like any robomimic file, its open-loop replay tracking the recorded joints."""
+def test_pushed_square_demos_are_marked_and_convert_with_their_joint_tracking(demo_files, tmp_path):
+    """``push_rate=1``: each demo starts from its push (``ep_meta["pushed_at"]``, counted in the report; the file
+    also goes through the layout and state-replay tests above) and converts like any robomimic file, its
+    open-loop replay tracking the recorded joints and succeeding."""
     from conversion.to_lerobot.convert import convert_robomimic_file
 
-    output = tmp_path / "pushed.hdf5"
-    report = generate_demos("NutAssemblySquare", 2, output, seed=0, progress=False, push_rate=1.0)
+    output = demo_files["square_pushed"]
     with h5py.File(output, "r") as h5:
         metas = [json.loads(h5["data"][key].attrs["ep_meta"]) for key in ("demo_0", "demo_1")]
         lengths = [h5["data"][key]["actions"].shape[0] for key in ("demo_0", "demo_1")]
-    assert report.pushed == 2 and all(meta["pushed_at"] >= 10 for meta in metas)
-    assert "pushed: 2 demos" in report.summary()
+    assert all(meta["pushed_at"] >= 10 for meta in metas)
     converted = convert_robomimic_file(output, tmp_path / "dataset", verify=True, progress=False)
     assert converted.num_frames == sum(lengths)
     assert converted.verify["mean_tracking_error"] < 0.01
+    assert converted.verify["num_success"] == 2, converted.verify
 
 
 def test_push_rate_outside_0_1_is_refused_before_anything_is_written(tmp_path):
