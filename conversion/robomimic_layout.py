@@ -37,9 +37,11 @@ ATTR_ENV_ARGS = "env_args"
 ATTR_NUM_SAMPLES = "num_samples"
 ATTR_MODEL_FILE = "model_file"
 ATTR_EP_META = "ep_meta"
-# This project's ep_meta entry of a demo recorded from a push on (conversion.demos.experts.base.Push): the step
-# the push started at. Such a demo's first state is mid-episode, not a reset.
+# This project's ep_meta entries of a demo recorded from a push on (conversion.demos.experts.base.Push): the step
+# the push started at (such a demo's first state is mid-episode, not a reset), and the grippers' integrated
+# commands at the first state (lerobot_graphdiff.sim.grippers: robosuite keeps them outside the sim state).
 EP_META_PUSHED_AT = "pushed_at"
+EP_META_GRIPPER_COMMANDS = "gripper_commands"
 # The keys of the env_args dict.
 ENV_NAME = "env_name"
 ENV_VERSION = "env_version"

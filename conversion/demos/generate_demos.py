@@ -22,8 +22,9 @@ from conversion.demos.experts import expert_class, operators_for
 from conversion.demos.experts.base import GRIPPER_OPEN, Push
 from conversion.demos.robomimic_writer import DemoRecord, RobomimicWriter, make_env_args, robomimic_obs
 from conversion.parallel import ordered_map
-from conversion.robomimic_layout import EP_META_PUSHED_AT
+from conversion.robomimic_layout import EP_META_GRIPPER_COMMANDS, EP_META_PUSHED_AT
 from lerobot_graphdiff.graph.spec import get_task_spec
+from lerobot_graphdiff.sim.grippers import gripper_commands
 from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_task_env
 
 # A demo ends once success has held this many consecutive steps, so its last recorded state is a success.
@@ -83,7 +84,8 @@ def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: f
     """Reset the env (placements come from np.random) and roll one episode out; returns (DemoRecord, success).
 
     With a :class:`~conversion.demos.experts.base.Push` drawn for the episode (``Operator.push_rate``), the
-    steps up to its end are not recorded: the demo starts at the pushed state (``ep_meta["pushed_at"]`` its step).
+    steps up to its end are not recorded: the demo starts at the pushed state (``ep_meta["pushed_at"]`` its step,
+    ``ep_meta["gripper_commands"]`` the grippers' integrated commands there).
     """
     env.reset()
     obs = observe(env)
@@ -113,7 +115,8 @@ def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: f
         if pushed:
             current = following
             if not push.covers(step + 1):  # the recording starts from the state the push left
-                demo = DemoRecord(model_file=demo.model_file, ep_meta={**demo.ep_meta, EP_META_PUSHED_AT: push.start})
+                meta = {EP_META_PUSHED_AT: push.start, EP_META_GRIPPER_COMMANDS: gripper_commands(env)}
+                demo = DemoRecord(model_file=demo.model_file, ep_meta={**demo.ep_meta, **meta})
                 successes_in_a_row = 0
             continue
         demo.add_step(state, current, action, reward, following)

@@ -72,20 +72,6 @@ class StateReplayer:
         sim.set_state_from_flattened(demo.states[t])
         sim.forward()  # positions (xpos, xipos) are only updated by forward kinematics
 
-    def hold_grippers(self, commands: np.ndarray) -> None:
-        """Set each robot's integrated finger command to where holding gripper command ``commands[r]`` leads.
-
-        robosuite integrates the gripper command outside the sim state (the Panda gripper's ``current_action``
-        moves 0.2 per step towards the command's sign), so a state restored mid-episode starts with the fingers
-        relaxing. A demo that starts mid-episode with its gripper command held for some steps (a pushed demo:
-        the push holds the grippers for 6 steps) replays what it recorded only with it restored.
-        """
-        if len(commands) != len(self.env.robots):
-            raise ValueError(f"{len(commands)} gripper commands for {len(self.env.robots)} robots")
-        for robot, command in zip(self.env.robots, commands):
-            for gripper in robot.gripper.values():
-                gripper.current_action = np.sign(command) * np.array([-1.0, 1.0])
-
     def check_state_size(self, demo: RobomimicDemo) -> None:
         model = self.env.sim.model
         expected = 1 + model.nq + model.nv

@@ -8,6 +8,7 @@ Only what robomimic itself writes is read: ``data.attrs["env_args"]``, and per d
 from __future__ import annotations
 
 import json
+import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,7 @@ from lerobot_graphdiff.graph.spec import TaskGraphSpec, get_task_spec
 
 # Where a demo's model_file is, as error messages name it.
 MODEL_FILE_KEY = f"attrs/{ATTR_MODEL_FILE}"
+logger = logging.getLogger(__name__)
 
 
 class RobomimicFormatError(ValueError):
@@ -172,20 +174,18 @@ class RobomimicFile:
         return RobomimicDemo(name, states, actions, str(model_file), next_obs, shapes, self._ep_meta(group, name))
 
     def _ep_meta(self, group, name: str) -> dict:
-        """The demo's ``ep_meta`` attribute as a dict ({} when absent, as in robomimic files before v1.5)."""
+        """The demo's ``ep_meta`` attribute as a dict: {} when absent (robomimic files before v1.5) and, with a
+        warning, when it is not a JSON object (only this project's own entries are read from it)."""
         raw = group.attrs.get(ATTR_EP_META)
         if raw is None:
             return {}
         try:
             meta = json.loads(raw)
-        except (TypeError, ValueError) as err:
-            raise RobomimicFormatError(
-                self.path, f"{ATTR_EP_META} is not JSON: {err}", demo=name, key=f"attrs/{ATTR_EP_META}"
-            ) from None
+        except (TypeError, ValueError):
+            meta = None
         if not isinstance(meta, dict):
-            raise RobomimicFormatError(
-                self.path, f"{ATTR_EP_META} is not a JSON object", demo=name, key=f"attrs/{ATTR_EP_META}"
-            )
+            logger.warning("%s, demo %r: attrs/%s is not a JSON object; ignored", self.path, name, ATTR_EP_META)
+            return {}
         return meta
 
     def _finite_array(self, group, name: str, key: str) -> np.ndarray:

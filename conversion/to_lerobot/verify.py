@@ -15,11 +15,12 @@ import numpy as np
 from tqdm import tqdm
 
 from conversion.parallel import ordered_map
-from conversion.robomimic_layout import EP_META_PUSHED_AT
+from conversion.robomimic_layout import EP_META_GRIPPER_COMMANDS
 from conversion.to_lerobot.replay import StateReplayer
 from conversion.to_lerobot.robomimic_reader import RobomimicFile
 from lerobot_graphdiff.graph.features import ACTION, CONVERSION_INFO_FILE
-from lerobot_graphdiff.graph.spec import ACTION_DIM_PER_ROBOT, ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROBOT
+from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, STATE_DIM_PER_ROBOT
+from lerobot_graphdiff.sim.grippers import set_gripper_commands
 
 
 @dataclass
@@ -71,8 +72,9 @@ def replay_actions(replayer: StateReplayer, demo, actions: np.ndarray) -> tuple[
     replayer.load_model(demo.model_file, force=True)  # a hard reset: fresh controllers for every episode
     replayer.set_state(demo, 0)
     spec = replayer.spec
-    if EP_META_PUSHED_AT in demo.ep_meta:  # it starts mid-episode, its gripper command held through the push
-        replayer.hold_grippers(actions[0].reshape(spec.num_robots, ACTION_DIM_PER_ROBOT)[:, -1])
+    commands = demo.ep_meta.get(EP_META_GRIPPER_COMMANDS)
+    if commands is not None:  # a demo that starts mid-episode (a pushed one) records its grippers' commands
+        set_gripper_commands(env, commands)
     qpos, success = [], False
     for action in actions:
         env.step(action)

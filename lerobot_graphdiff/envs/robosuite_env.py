@@ -251,7 +251,9 @@ class RobosuiteGraphEnv(gym.Env):
         """Start an episode from a flattened MuJoCo state (robomimic's ``states[t]``).
 
         With ``model_xml`` (a robomimic ``model_file``) the sim is first reloaded from that model, which also
-        resets the controllers: use it to reproduce a demo's physics exactly.
+        resets the controllers: use it to reproduce a demo's physics exactly. The grippers' integrated commands
+        are not part of a sim state: from a state after a demo's first steps they start at rest (see
+        :mod:`lerobot_graphdiff.sim.grippers`).
         """
         env = self.robosuite_env
         if model_xml is not None:

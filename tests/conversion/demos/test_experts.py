@@ -12,6 +12,7 @@ from conversion.demos.experts.base import PUSHED_ENTRIES, Push
 from conversion.demos.experts.lift import LiftExpert
 from conversion.demos.experts.square import MISS_HEIGHT, MISS_SIDEWAYS, SquareExpert
 from conversion.demos.generate_demos import _episode_seed, observe, run_episode
+from conversion.robomimic_layout import EP_META_PUSHED_AT
 from lerobot_graphdiff.sim.make import OSC_POSE, make_task_env
 
 
@@ -95,7 +96,7 @@ def test_a_pushed_demo_starts_centimetres_off_the_experts_path_and_the_expert_re
         env.close()
     (clean, clean_success), (pushed, pushed_success) = runs
     assert clean_success and pushed_success
-    assert pushed.ep_meta["pushed_at"] == push.start and "pushed_at" not in clean.ep_meta
+    assert pushed.ep_meta[EP_META_PUSHED_AT] == push.start and EP_META_PUSHED_AT not in clean.ep_meta
     end = push.start + push.steps
     offset = pushed.obs[0]["robot0_eef_pos"] - clean.obs[end]["robot0_eef_pos"]
     assert np.linalg.norm(offset) > 0.01, offset

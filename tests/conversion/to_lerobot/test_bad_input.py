@@ -224,3 +224,23 @@ def test_verify_episodes_without_verify_is_refused_before_anything_is_written(tm
     assert exit_info.value.code == 2
     assert "--verify-episodes needs --verify" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("raw", ["not json {", "null", "[1, 2]"])
+def test_an_ep_meta_that_is_not_a_json_object_is_ignored_with_a_warning(
+    tmp_path, lift_demo_file, edited_copy, raw, caplog
+):
+    """Only this project's own entries are read from ``ep_meta``: a third-party file's odd one does not stop it."""
+    from conversion.to_lerobot.robomimic_reader import RobomimicFile
+
+    def edit(f):
+        f["data/demo_1"].attrs["ep_meta"] = raw
+        del f["data/demo_0"].attrs["ep_meta"]
+
+    path = edited_copy(lift_demo_file, tmp_path / "odd_ep_meta.hdf5", edit)
+    with RobomimicFile(path) as source:
+        assert source.read_demo("demo_0").ep_meta == {}
+        assert "demo_0" not in caplog.text
+        assert source.read_demo("demo_1").ep_meta == {}
+        assert "demo 'demo_1': attrs/ep_meta is not a JSON object; ignored" in caplog.text
+        assert source.read_demo("demo_2").ep_meta.get("operator"), "a generated demo's ep_meta is read"
