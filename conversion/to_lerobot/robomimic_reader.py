@@ -1,8 +1,8 @@
 """Reading robomimic hdf5 files (v1.5 low-dim layout, also older v0.1 files) with checks that name the culprit.
 
 Only what robomimic itself writes is read: ``data.attrs["env_args"]``, and per demo ``states``, ``actions``,
-``attrs["model_file"]``, optionally ``obs`` / ``next_obs`` and ``mask/<filter_key>`` (the names of
-:mod:`conversion.robomimic_layout`).
+``attrs["model_file"]``, optionally ``obs`` / ``next_obs``, ``attrs["ep_meta"]`` and ``mask/<filter_key>`` (the names
+of :mod:`conversion.robomimic_layout`).
 """
 
 from __future__ import annotations

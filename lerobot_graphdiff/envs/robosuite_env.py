@@ -98,7 +98,8 @@ def _unstable_warning_count(sim) -> int:
 
 
 def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[tuple[np.ndarray, str]]:
-    """(first state, model XML) of every demo of a robomimic file of ``task`` (in its demo order), read once."""
+    """(first state, model XML) of every demo of a robomimic file of ``task`` not recorded from a push (in its demo
+    order), read once."""
     from conversion.robomimic_layout import EP_META_PUSHED_AT
     from conversion.to_lerobot.robomimic_reader import RobomimicFile
 

@@ -16,5 +16,5 @@ Several processes (gloo DDP on CPU, NCCL on GPUs) go through accelerate; on a CP
     accelerate launch --multi_gpu --num_processes 2 --num_machines 1 --mixed_precision no \\
         --dynamo_backend no -m lerobot.scripts.lerobot_train --policy.type=graphddpm ...
 
-``--policy.use_amp=true`` trains under bfloat16 autocast (faster on CPUs with AMX: docs/performance.md).
+``--policy.use_amp=true`` trains under bfloat16 autocast (faster on CPUs with AMX, measured on ARGG: docs/performance.md).
 """

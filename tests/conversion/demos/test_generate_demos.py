@@ -227,7 +227,7 @@ def test_pushed_square_demos_are_marked_and_convert_with_their_joint_tracking(de
     with h5py.File(output, "r") as h5:
         metas = [json.loads(h5["data"][key].attrs["ep_meta"]) for key in ("demo_0", "demo_1")]
         lengths = [h5["data"][key]["actions"].shape[0] for key in ("demo_0", "demo_1")]
-    assert all(meta["pushed_at"] >= 10 for meta in metas)
+    assert all(meta["pushed_at"] >= 10 and len(meta["gripper_commands"]) == 1 for meta in metas)
     converted = convert_robomimic_file(output, tmp_path / "dataset", verify=True, progress=False)
     assert converted.num_frames == sum(lengths)
     assert converted.verify["mean_tracking_error"] < 0.01
