@@ -16,6 +16,7 @@ from lerobot.envs.factory import make_env
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.scripts.lerobot_eval import eval_policy
 
+from conversion.robomimic_layout import EP_META_PUSHED_AT
 from lerobot_graphdiff.envs.configuration_robosuite import RobosuiteEnvConfig
 from lerobot_graphdiff.graph.features import ACTION, OBS_ENV_STATE
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
@@ -129,13 +130,13 @@ def test_init_states_leave_out_demos_that_start_where_a_push_left_the_arm(lift_d
     shutil.copy(lift_demo_file, copy)
     with h5py.File(copy, "r+") as h5:
         names = sorted(h5["data"], key=lambda k: int(k.split("_")[1]))
-        h5["data"][names[0]].attrs["ep_meta"] = json.dumps({"pushed_at": 40})
+        h5["data"][names[0]].attrs["ep_meta"] = json.dumps({EP_META_PUSHED_AT: 40})
         second_start = h5["data"][names[1]]["states"][0]
     starts = _read_initial_states(str(copy), None, "Lift")
     assert len(starts) == len(names) - 1
     np.testing.assert_array_equal(starts[0][0], second_start)
     with h5py.File(copy, "r+") as h5:
         for name in names:
-            h5["data"][name].attrs["ep_meta"] = json.dumps({"pushed_at": 40})
+            h5["data"][name].attrs["ep_meta"] = json.dumps({EP_META_PUSHED_AT: 40})
     with pytest.raises(ValueError, match="every demo .* starts where a push left the arm"):
         _read_initial_states(str(copy), None, "Lift")

@@ -43,21 +43,20 @@ def carried_push_file(tmp_path_factory):
 
     operator = operators_for(TASK, "ph")[0]
     env = make_task_env(TASK, controller=OSC_POSE)
+
+    def episode(op):  # from the same reset every time
+        np.random.seed(_episode_seed(0, 0))
+        demo, success = run_episode(
+            env, SquareExpert(env, op), 1, np.random.default_rng(0), 0.0, SquareExpert.max_steps
+        )
+        assert success
+        return demo
+
     try:
-        runs = []
-        for op in (operator, None):
-            if op is None:  # the same reset, pushed while carrying
-                start = _final_close(np.asarray(runs[0].actions)) + CARRY_STEPS
-                op = dataclasses.replace(operator, push_rate=1.0, push_window=(start, start))
-            np.random.seed(_episode_seed(0, 0))
-            demo, success = run_episode(
-                env, SquareExpert(env, op), 1, np.random.default_rng(0), 0.0, SquareExpert.max_steps
-            )
-            assert success
-            runs.append(demo)
+        start = _final_close(np.asarray(episode(operator).actions)) + CARRY_STEPS
+        demo = episode(dataclasses.replace(operator, push_rate=1.0, push_window=(start, start)))
     finally:
         env.close()
-    demo = runs[1]
     assert demo.ep_meta[EP_META_PUSHED_AT] == start
     path = tmp_path_factory.mktemp("carried_push") / "pushed.hdf5"
     with RobomimicWriter(path, make_env_args(TASK, robosuite.__version__, base_env_kwargs(TASK, OSC_POSE))) as writer:
