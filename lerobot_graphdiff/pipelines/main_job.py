@@ -99,7 +99,9 @@ UNSTABLE_LINE = re.compile(r"simulation unstable at step \d+")
 
 # The sampler every evaluation and latency figure uses (policies train with DDPM-100): same for every policy.
 EVAL_SAMPLER = {"noise_scheduler_type": "DDIM", "num_inference_steps": 10}
-EVAL_POLICY_OVERRIDES = tuple(f"--policy.{key}={value}" for key, value in EVAL_SAMPLER.items())
+# Evaluations run in float32, also for a policy trained under autocast (`use_amp`), which lerobot-eval would otherwise
+# apply to inference too (bfloat16 on a CPU): docs/results.md (Square) has what that costs.
+EVAL_POLICY_OVERRIDES = (*(f"--policy.{key}={value}" for key, value in EVAL_SAMPLER.items()), "--policy.use_amp=false")
 
 
 @dataclass(frozen=True)
@@ -138,8 +140,8 @@ FULL = JobSize(
     eval_batch_size=10,
     episode_length=None,
     policy_overrides=(),
-    # Square: 52 % with 200 demos, 64 % with 400 at the same 40000 steps (docs/results.md).
-    task_demos=(("NutAssemblySquare", 400),),
+    # Square: 52 % with 200 demos and 64 % with 400 (40000 steps), 84 % with 800 (50000 steps): docs/results.md.
+    task_demos=(("NutAssemblySquare", 800),),
 )
 QUICK = JobSize(
     num_demos=2,  # the fewest with a held-out demo (robomimic's 90/10 split keeps one)

@@ -65,7 +65,7 @@ def test_a_full_job_trains_for_the_steps_its_config_holds(config):
 
 
 def test_square_jobs_generate_their_measured_demo_count():
-    assert FULL.demos_for("NutAssemblySquare") == 400 and FULL.demos_for("Lift") == FULL.num_demos == 200
+    assert FULL.demos_for("NutAssemblySquare") == 800 and FULL.demos_for("Lift") == FULL.num_demos == 200
     assert QUICK.demos_for("NutAssemblySquare") == QUICK.num_demos == 2
 
 
@@ -157,20 +157,25 @@ def test_a_rerun_reuses_demos_and_dataset_made_from_the_same_inputs(tmp_path, ca
     assert not list(out.glob("**/.partial-*"))
 
 
+def _one_step_checkpoint(tmp_path: Path, lift_dataset, flags: list[str]) -> Path:
+    """A GraphDDPM checkpoint with ``flags``: one step of the job's ``train_policy`` on Lift's train split."""
+    from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
+
+    train = episodes_in_mask(lift_dataset.root, "train")
+    data = PreparedData("Lift", lift_dataset.source, lift_dataset.root, lift_dataset.repo_id, train, None, None)
+    policy_args = ["--policy.type=graphddpm", *flags]
+    return train_policy(
+        data, tmp_path / "train", tmp_path / "train.log", steps=1, batch_size=4, policy_args=policy_args
+    )
+
+
 @pytest.mark.slow
 def test_a_real_lerobot_eval_counts_the_episodes_that_ended_unstable(tmp_path, lift_dataset, tiny_graphddpm_flags):
     """A checkpoint with NaN weights acts NaN, which the env flags as unstable at the first step of each episode.
     3 episodes with batch 2: the eval batch becomes 1, so lerobot-eval runs (and logs) exactly 3 episodes."""
     from safetensors.torch import load_file, save_file
 
-    from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
-
-    train = episodes_in_mask(lift_dataset.root, "train")
-    data = PreparedData("Lift", lift_dataset.source, lift_dataset.root, lift_dataset.repo_id, train, None, None)
-    policy_args = ["--policy.type=graphddpm", *tiny_graphddpm_flags]
-    checkpoint = train_policy(
-        data, tmp_path / "train", tmp_path / "train.log", steps=1, batch_size=4, policy_args=policy_args
-    )
+    checkpoint = _one_step_checkpoint(tmp_path, lift_dataset, tiny_graphddpm_flags)
     weights = checkpoint / "model.safetensors"
     save_file({k: v.float().fill_(float("nan")).to(v.dtype) for k, v in load_file(weights).items()}, weights)
 
@@ -181,6 +186,18 @@ def test_a_real_lerobot_eval_counts_the_episodes_that_ended_unstable(tmp_path, l
     assert info["unstable_episodes"] == 3, log.read_text()[-3000:]
     assert info["n_episodes"] == 3 and info["pc_success"] == 0.0
     assert "--eval.batch_size=1" in log.read_text().splitlines()[0]
+
+
+@pytest.mark.slow
+def test_a_policy_trained_under_autocast_is_evaluated_in_float32(tmp_path, lift_dataset, tiny_graphddpm_flags):
+    """lerobot-eval autocasts inference when the checkpoint says ``use_amp``; the job's evaluation overrides it."""
+    checkpoint = _one_step_checkpoint(tmp_path, lift_dataset, ["--policy.use_amp=true", *tiny_graphddpm_flags])
+    assert json.loads((checkpoint / "config.json").read_text())["use_amp"] is True
+
+    log = tmp_path / "eval.log"
+    evaluate_policy(checkpoint, "Lift", tmp_path / "eval", log, episodes=1, batch_size=1, seed=0, episode_length=2)
+    # lerobot-eval logs the config it runs with; the policy's is the only one with a use_amp field
+    assert re.findall(r"'use_amp': (\w+)", log.read_text()) == ["False"], log.read_text()[-3000:]
 
 
 def _step_losses(log: str) -> dict[int, float]:

@@ -113,12 +113,12 @@ def test_a_config_of_another_policy_type_is_refused(captured_training, tmp_path,
 )
 @pytest.mark.parametrize(
     "task, options, demos",
-    [("NutAssemblySquare", [], 400), ("Lift", [], 200), ("NutAssemblySquare", ["--num-demos", "7"], 7)],
+    [("NutAssemblySquare", [], 800), ("Lift", [], 200), ("NutAssemblySquare", ["--num-demos", "7"], 7)],
 )
 def test_a_job_generates_its_tasks_demo_count_unless_told(
     tmp_path, monkeypatch, capsys, script, pipeline, task, options, demos
 ):
-    """Square's default is its measured 400 demos, the others' 200, in both commands and in their --help."""
+    """Square's default is its measured 800 demos, the others' 200, in both commands and in their --help."""
     seen = {}
 
     def record_and_stop(task, num_demos, out, num_stages=4):
@@ -131,4 +131,4 @@ def test_a_job_generates_its_tasks_demo_count_unless_told(
     assert seen["num_demos"] == demos
     with pytest.raises(SystemExit):
         script.main(["--help"])
-    assert "default: 200; NutAssemblySquare: 400" in " ".join(capsys.readouterr().out.split())
+    assert "default: 200; NutAssemblySquare: 800" in " ".join(capsys.readouterr().out.split())
