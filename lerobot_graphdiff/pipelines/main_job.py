@@ -101,7 +101,9 @@ UNSTABLE_LINE = re.compile(r"simulation unstable at step \d+")
 EVAL_SAMPLER = {"noise_scheduler_type": "DDIM", "num_inference_steps": 10}
 # Evaluations run in float32, also for a policy trained under autocast (`use_amp`), which lerobot-eval would otherwise
 # apply to inference too (bfloat16 on a CPU): docs/results.md (Square) has what that costs.
-EVAL_POLICY_OVERRIDES = (*(f"--policy.{key}={value}" for key, value in EVAL_SAMPLER.items()), "--policy.use_amp=false")
+EVAL_POLICY_OVERRIDES = tuple(f"--policy.{key}={value}" for key, value in EVAL_SAMPLER.items()) + (
+    "--policy.use_amp=false",
+)
 
 
 @dataclass(frozen=True)
