@@ -87,6 +87,7 @@ def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path, task: s
     import shlex
 
     from lerobot_graphdiff.pipelines.main_job import COMMAND_MODULES
+    from lerobot_graphdiff.sim.progress import task_milestones
 
     summary = stdout.split("== graphdiff-main summary ==")[-1]
     assert re.search(rf"task\s+{task} \(quick smoke test\)", summary), summary
@@ -98,6 +99,10 @@ def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path, task: s
         assert list((out / "eval" / objects / "videos").rglob("*.mp4"))
     assert "--env.hard_reset=true" in (out / "logs" / "eval_randomised.log").read_text().splitlines()[0]
     assert "hard_reset" not in (out / "logs" / "eval_fixed.log").read_text().splitlines()[0]
+    names = [milestone.name for milestone in task_milestones(task)]
+    for objects in ("randomised", "fixed"):
+        line = re.search(rf"milestones reached\s+(.*) \({objects} objects\)", summary)
+        assert line and re.findall(r"(\w+) (?:0|50|100) %", line.group(1)) == names, summary
     assert re.search(r"inference latency\s+[\d.]+ ms per action chunk", summary)
     checkpoint = out / "train" / "checkpoints" / "last" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file()

@@ -7,7 +7,8 @@ uses, and are keyed so that LeRobot's ``preprocess_observation`` turns them into
 vector, which is robosuite's JOINT_VELOCITY(+GRIP) action (see :func:`to_robosuite_action`).
 
 An episode ends with ``terminated`` on success or when the simulation goes unstable (``info["sim_unstable"]``,
-counted as a failure), and with ``truncated`` after ``episode_length`` steps.
+counted as a failure), and with ``truncated`` after ``episode_length`` steps. When it ends, the env logs the first
+step at which each of the task's milestones held (:mod:`lerobot_graphdiff.sim.progress`), once per episode.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE  # noqa: E
 from lerobot_graphdiff.graph.scene import SceneGraphReader, SceneObservation  # noqa: E402
 from lerobot_graphdiff.graph.spec import NODE_FEATURE_DIM, TaskGraphSpec, get_task_spec  # noqa: E402
 from lerobot_graphdiff.sim.make import CONTROL_FREQ, JOINT_VELOCITY, make_task_env  # noqa: E402
+from lerobot_graphdiff.sim.progress import EpisodeProgress  # noqa: E402
 
 logger = logging.getLogger(__name__)
 
@@ -199,6 +201,7 @@ class RobosuiteGraphEnv(gym.Env):
         self._reader_sim = None  # the MjSim the reader was set up for
         self._elapsed_steps = 0
         self._last_obs: dict[str, np.ndarray] | None = None
+        self._progress: EpisodeProgress | None = None  # None once the ended episode's milestones are logged
 
     # --- robosuite -----------------------------------------------------------------------------------------
     @property
@@ -268,6 +271,7 @@ class RobosuiteGraphEnv(gym.Env):
     def _begin_episode(self):
         self._elapsed_steps = 0
         self._last_obs = self.observation()
+        self._progress = EpisodeProgress(self.task, self.robosuite_env)
         return self._last_obs, {"is_success": self.is_success(), "sim_unstable": False}
 
     def step(self, action):
@@ -283,11 +287,22 @@ class RobosuiteGraphEnv(gym.Env):
                 self._elapsed_steps,
                 problem,
             )
+            self._end_episode()
             # The last valid observation stands in for the broken state, so a policy never sees NaN.
             return self._last_obs, 0.0, True, truncated, {"is_success": False, "sim_unstable": True}
         success = self.is_success()
         self._last_obs = obs
+        if self._progress is not None:
+            self._progress.update(self._elapsed_steps, self.robosuite_env)
+        if success or truncated:
+            self._end_episode()
         return obs, reward, success, truncated, {"is_success": success, "sim_unstable": False}
+
+    def _end_episode(self) -> None:
+        """Log the episode's milestones (``PROGRESS_LINE``), once, however often the ended episode is stepped."""
+        if self._progress is not None:
+            logger.info("%s: episode milestones: %s", self.task, self._progress.log_text())
+            self._progress = None
 
     def _simulate(self, action: np.ndarray) -> tuple[float, dict | None, str | None]:
         """One control step: (reward, observation, None), or (0, None, what went wrong) if the sim broke."""
@@ -317,4 +332,4 @@ class RobosuiteGraphEnv(gym.Env):
         self._renderer.close()
         if self._env is not None:
             self._env.close()
-        self._env = self._reader = self._reader_sim = self._last_obs = None
+        self._env = self._reader = self._reader_sim = self._last_obs = self._progress = None

@@ -48,6 +48,7 @@ from lerobot_graphdiff.pipelines.checkpoints import checkpoint_step
 from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir, reuse_or_build
 from lerobot_graphdiff.pipelines.main_job import (
     EVAL_DISTRIBUTIONS,
+    EVAL_POLICY_OVERRIDES,
     EVAL_SAMPLER,
     POLICIES,
     RESUMED_AT,
@@ -410,6 +411,7 @@ def run_comparison(
         "eval_episodes": episodes,
         "eval_seed": seed,
         "eval_sampler": EVAL_SAMPLER,
+        "eval_policy_overrides": list(EVAL_POLICY_OVERRIDES),
         "eval_objects": "randomised",
         "timing": {
             kind: {

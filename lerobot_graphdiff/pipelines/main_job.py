@@ -52,6 +52,7 @@ from lerobot_graphdiff.pipelines.job_dirs import (
     start_record,
 )
 from lerobot_graphdiff.resources import SOURCE_ROOT, config_dir
+from lerobot_graphdiff.sim.progress import milestone_rates
 
 if TYPE_CHECKING:
     from conversion.demos.generate_demos import GenerationReport
@@ -551,7 +552,9 @@ def evaluate_policy(
 ) -> dict:
     """``lerobot-eval`` of ``checkpoint`` in the robosuite env with :data:`EVAL_SAMPLER`; returns
     ``eval_info.json``'s ``overall`` entry (``pc_success``, ``eval_s``, ...) plus ``unstable_episodes``, the
-    episodes that ended with an unstable simulation (:func:`count_unstable_episodes`). Videos go to
+    episodes that ended with an unstable simulation (:func:`count_unstable_episodes`), and ``milestones``, the
+    fraction of episodes that reached each of the task's milestones (:func:`~lerobot_graphdiff.sim.progress.
+    milestone_rates` of the env's log lines). Videos go to
     ``eval_dir/videos``. ``label`` prefixes its console lines; ``threads`` caps the policy's CPU threads
     (``OMP_NUM_THREADS``) for evaluations run side by side.
 
@@ -577,7 +580,12 @@ def evaluate_policy(
     cmd.extend(env_args)
     run_stage(cmd, log, label=label, env=None if threads is None else {"OMP_NUM_THREADS": str(threads)})
     overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
-    return {**overall, "unstable_episodes": count_unstable_episodes(log.read_text())}
+    text = log.read_text()
+    return {
+        **overall,
+        "unstable_episodes": count_unstable_episodes(text),
+        "milestones": milestone_rates(text.splitlines()),
+    }
 
 
 @dataclass(frozen=True)

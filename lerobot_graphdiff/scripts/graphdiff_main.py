@@ -100,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{info['unstable_episodes']} of {episodes} ({name})" for name, info in results.items())
         + " episodes ended with an unstable simulation (counted as failures)"
     )
+    for name, info in results.items():
+        reached = ", ".join(f"{milestone} {100 * rate:.0f} %" for milestone, rate in info["milestones"].items())
+        print(f"milestones reached   {reached or 'none logged'} ({name} objects)")
     print(f"inference latency    {job.latency_ms:.1f} ms per action chunk (CPU, DDIM-10)")
     eval_s, together = job.eval_seconds, ", side by side" if main_job.EVAL_WORKERS > 1 else ""
     print(

@@ -2,6 +2,7 @@
 unstable sims, vector envs and rendering."""
 
 import json
+import logging
 
 import gymnasium as gym
 import numpy as np
@@ -19,6 +20,7 @@ from lerobot_graphdiff.graph.features import ACTION, dataset_features
 from lerobot_graphdiff.graph.scene import SceneGraphReader
 from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, get_task_spec
 from lerobot_graphdiff.sim.joint_velocity import JOINT_VELOCITY_LIMIT
+from lerobot_graphdiff.sim.progress import parse_progress_line
 
 SPEC = get_task_spec("Lift")
 
@@ -262,6 +264,32 @@ def test_episode_is_truncated_at_episode_length():
         assert flags == [False, False, True] and env._max_episode_steps == 3
     finally:
         env.close()
+
+
+# --- milestones -----------------------------------------------------------------------------------------------
+def _logged_milestones(caplog) -> list[dict]:
+    return [reached for r in caplog.records if (reached := parse_progress_line(r.getMessage())) is not None]
+
+
+def test_each_ended_episode_logs_its_milestones_once(env, dataset, episodes, lift_dataset, caplog):
+    """A replayed demo logs the steps it grasped and lifted the cube at, when it succeeds; an episode that ends
+    unstable logs its own line, and stepping an ended episode logs nothing more."""
+    caplog.set_level(logging.INFO, logger="lerobot_graphdiff.envs.robosuite_env")
+    episode_index, demo_name = episodes[0]
+    with RobomimicFile(lift_dataset.source) as source:
+        demo = source.read_demo(demo_name)
+    actions = dataset.hf_dataset.select(list(_episode_rows(dataset, episode_index)))[ACTION]
+    env.reset_to_state(demo.states[0], model_xml=demo.model_file)
+    # the step whose `terminated` says success (every converted Lift demo succeeds in replay)
+    success_step = next(step for step, action in enumerate(actions, start=1) if env.step(np.asarray(action))[2])
+    env.step(np.zeros(8))
+    (reached,) = _logged_milestones(caplog)
+    assert 0 < reached["cube_grasped"] < reached["success"] == success_step, reached
+
+    env.reset(seed=0)
+    env.step(np.full(8, np.nan))
+    env.step(np.zeros(8))
+    assert _logged_milestones(caplog)[1:] == [{"cube_grasped": None, "success": None}]
 
 
 # --- seeds ----------------------------------------------------------------------------------------------------

@@ -122,6 +122,7 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock_and_a_
     assert graph["policy"] == "ARGG" and same_steps["policy"] == same_time["policy"] == "Diffusion"
     assert graph["train_steps"] == same_steps["train_steps"] == 4
     assert summary["eval_episodes"] == 2 and summary["eval_sampler"]["num_inference_steps"] == 10
+    assert "--policy.use_amp=false" in summary["eval_policy_overrides"]
     for row in summary["rows"]:
         assert json.loads((Path(row["eval_dir"]) / "eval_info.json").read_text())["overall"]["n_episodes"] == 2
         assert 0.0 <= row["success_pc"] <= 100.0 and row["chunk_latency_ms"] > 0

@@ -1,0 +1,139 @@
+"""How far an episode got: each task's milestones, in the order its demonstrations reach them.
+
+A success rate says nothing about where the failures happen. A milestone is a named check on a robosuite env's
+current state (an object grasped, lifted, in a bin); :class:`EpisodeProgress` records the first step at which each
+one held, so an evaluation can report, per milestone, the share of its episodes that got there (``graphdiff-main``
+prints them from the env's log, see :data:`PROGRESS_LINE`). Milestones need not be reached in order (a policy may
+bin the trash before it lifts the lid), and a grasp counts once it held at any step.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+LIFTED_M = 0.05  # how far above its place at the episode's start an object counts as lifted
+
+# What RobosuiteGraphEnv logs once per episode when it ends: "<task>: episode milestones: name=step name=- ...".
+PROGRESS_LINE = re.compile(r": episode milestones: (.*)$")
+
+
+@dataclass(frozen=True)
+class Milestone:
+    """A named check of ``reached(env, start)``: ``env`` is the robosuite env, ``start`` the
+    :func:`object_heights` at the episode's first step."""
+
+    name: str
+    reached: Callable[[object, dict[str, float]], bool]
+
+
+def object_heights(env) -> dict[str, float]:
+    """The z (m) of every object a milestone watches, keyed by :func:`_watched_objects`' names."""
+    return {name: float(position()[2]) for name, position in _watched_objects(env).items()}
+
+
+def _watched_objects(env) -> dict[str, Callable[[], np.ndarray]]:
+    name = type(env).__name__
+    if name == "Lift":
+        return {"cube": lambda: env.sim.data.body_xpos[env.cube_body_id]}
+    if name == "NutAssemblySquare":
+        nut = env.nuts[env.nut_id]
+        return {"nut": lambda: env.sim.data.body_xpos[env.obj_body_id[nut.name]]}
+    if name == "TwoArmTransport":
+        return {"lid": lambda: env.transport.lid_handle_pos, "hammer": lambda: env.transport.payload_pos}
+    raise ValueError(f"no milestones for robosuite env {name!r}")
+
+
+def _grasped(obj: Callable[[object], object], robots: Sequence[int] | None = None) -> Callable:
+    """Held between the fingers of one of ``robots`` (default any), by robosuite's own grasp check."""
+
+    def check(env, start) -> bool:
+        chosen = range(len(env.robots)) if robots is None else robots
+        return any(env._check_grasp(gripper=env.robots[r].gripper, object_geoms=obj(env)) for r in chosen)
+
+    return check
+
+
+def _lifted(name: str) -> Callable:
+    def check(env, start) -> bool:
+        return object_heights(env)[name] >= start[name] + LIFTED_M
+
+    return check
+
+
+def _succeeded(env, start) -> bool:
+    return bool(env._check_success())
+
+
+TASK_MILESTONES: dict[str, tuple[Milestone, ...]] = {
+    "Lift": (
+        Milestone("cube_grasped", _grasped(lambda env: env.cube)),
+        Milestone("success", _succeeded),
+    ),
+    "NutAssemblySquare": (
+        Milestone("nut_grasped", _grasped(lambda env: env.nuts[env.nut_id])),
+        Milestone("nut_lifted", _lifted("nut")),
+        Milestone("success", _succeeded),
+    ),
+    "TwoArmTransport": (
+        Milestone("lid_lifted", _lifted("lid")),
+        Milestone("trash_binned", lambda env, start: bool(env.transport.trash_in_trash_bin)),
+        Milestone("hammer_lifted", _lifted("hammer")),
+        Milestone("hammer_taken_over", _grasped(lambda env: env.transport.payload, robots=(1,))),
+        Milestone("hammer_binned", lambda env, start: bool(env.transport.payload_in_target_bin)),
+        Milestone("success", _succeeded),
+    ),
+}
+
+
+def task_milestones(task: str) -> tuple[Milestone, ...]:
+    if task not in TASK_MILESTONES:
+        raise ValueError(f"no milestones for task {task!r}: known tasks are {sorted(TASK_MILESTONES)}")
+    return TASK_MILESTONES[task]
+
+
+class EpisodeProgress:
+    """The first step at which each of ``task``'s milestones held in one episode (None: not reached yet).
+
+    Call :meth:`update` after every step with the robosuite env; ``start`` is read from the env at construction,
+    i.e. at the episode's first state.
+    """
+
+    def __init__(self, task: str, env):
+        self.milestones = task_milestones(task)
+        self.start = object_heights(env)
+        self.reached_at: dict[str, int | None] = {m.name: None for m in self.milestones}
+
+    def update(self, step: int, env) -> None:
+        for milestone in self.milestones:
+            if self.reached_at[milestone.name] is None and milestone.reached(env, self.start):
+                self.reached_at[milestone.name] = step
+
+    def log_text(self) -> str:
+        """``name=step`` per milestone (``name=-`` if not reached), the payload of :data:`PROGRESS_LINE`."""
+        return " ".join(f"{name}={'-' if step is None else step}" for name, step in self.reached_at.items())
+
+
+def parse_progress_line(line: str) -> dict[str, int | None] | None:
+    """The milestones of one :data:`PROGRESS_LINE` (name -> first step or None), or None if ``line`` is not one."""
+    match = PROGRESS_LINE.search(line)
+    if match is None:
+        return None
+    reached = {}
+    for item in match.group(1).split():
+        name, _, step = item.partition("=")
+        reached[name] = None if step == "-" else int(step)
+    return reached
+
+
+def milestone_rates(lines: Iterable[str]) -> dict[str, float]:
+    """Per milestone, the fraction of the logged episodes (the :data:`PROGRESS_LINE` among ``lines``) that reached
+    it, in the milestones' order; empty when no episode was logged."""
+    episodes = [reached for line in lines if (reached := parse_progress_line(line)) is not None]
+    if not episodes:
+        return {}
+    names = list(episodes[0])
+    return {name: sum(ep.get(name) is not None for ep in episodes) / len(episodes) for name in names}
