@@ -52,7 +52,7 @@ from lerobot_graphdiff.pipelines.job_dirs import (
     start_record,
 )
 from lerobot_graphdiff.resources import SOURCE_ROOT, config_dir
-from lerobot_graphdiff.sim.progress import milestone_rates
+from lerobot_graphdiff.sim.progress import logged_episodes, milestone_rates
 
 if TYPE_CHECKING:
     from conversion.demos.generate_demos import GenerationReport
@@ -554,7 +554,7 @@ def evaluate_policy(
     ``eval_info.json``'s ``overall`` entry (``pc_success``, ``eval_s``, ...) plus ``unstable_episodes``, the
     episodes that ended with an unstable simulation (:func:`count_unstable_episodes`), and ``milestones``, the
     fraction of episodes that reached each of the task's milestones (:func:`~lerobot_graphdiff.sim.progress.
-    milestone_rates` of the env's log lines). Videos go to
+    milestone_rates` of the env's log lines; RuntimeError if the log does not hold one per episode). Videos go to
     ``eval_dir/videos``. ``label`` prefixes its console lines; ``threads`` caps the policy's CPU threads
     (``OMP_NUM_THREADS``) for evaluations run side by side.
 
@@ -581,11 +581,13 @@ def evaluate_policy(
     run_stage(cmd, log, label=label, env=None if threads is None else {"OMP_NUM_THREADS": str(threads)})
     overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
     text = log.read_text()
-    return {
-        **overall,
-        "unstable_episodes": count_unstable_episodes(text),
-        "milestones": milestone_rates(text.splitlines()),
-    }
+    logged = logged_episodes(text.splitlines())
+    if len(logged) != overall["n_episodes"]:
+        raise RuntimeError(
+            f"{log}: the env logged the milestones of {len(logged)} episodes, lerobot-eval reports "
+            f"{overall['n_episodes']} (an env not built by this project's robosuite env type?)"
+        )
+    return {**overall, "unstable_episodes": count_unstable_episodes(text), "milestones": milestone_rates(logged)}
 
 
 @dataclass(frozen=True)

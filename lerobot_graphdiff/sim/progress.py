@@ -129,11 +129,14 @@ def parse_progress_line(line: str) -> dict[str, int | None] | None:
     return reached
 
 
-def milestone_rates(lines: Iterable[str]) -> dict[str, float]:
-    """Per milestone, the fraction of the logged episodes (the :data:`PROGRESS_LINE` among ``lines``) that reached
-    it, in the milestones' order; empty when no episode was logged."""
-    episodes = [reached for line in lines if (reached := parse_progress_line(line)) is not None]
+def logged_episodes(lines: Iterable[str]) -> list[dict[str, int | None]]:
+    """The milestones of every episode logged among ``lines`` (its :data:`PROGRESS_LINE`), in log order."""
+    return [reached for line in lines if (reached := parse_progress_line(line)) is not None]
+
+
+def milestone_rates(episodes: Sequence[dict[str, int | None]]) -> dict[str, float]:
+    """Per milestone, the fraction of ``episodes`` (:func:`logged_episodes`) that reached it, in the milestones'
+    order; empty for no episodes."""
     if not episodes:
         return {}
-    names = list(episodes[0])
-    return {name: sum(ep.get(name) is not None for ep in episodes) / len(episodes) for name in names}
+    return {name: sum(ep.get(name) is not None for ep in episodes) / len(episodes) for name in episodes[0]}

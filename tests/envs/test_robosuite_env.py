@@ -20,7 +20,7 @@ from lerobot_graphdiff.graph.features import ACTION, dataset_features
 from lerobot_graphdiff.graph.scene import SceneGraphReader
 from lerobot_graphdiff.graph.spec import ARM_JOINTS_PER_ROBOT, get_task_spec
 from lerobot_graphdiff.sim.joint_velocity import JOINT_VELOCITY_LIMIT
-from lerobot_graphdiff.sim.progress import parse_progress_line
+from lerobot_graphdiff.sim.progress import logged_episodes
 
 SPEC = get_task_spec("Lift")
 
@@ -268,7 +268,7 @@ def test_episode_is_truncated_at_episode_length():
 
 # --- milestones -----------------------------------------------------------------------------------------------
 def _logged_milestones(caplog) -> list[dict]:
-    return [reached for r in caplog.records if (reached := parse_progress_line(r.getMessage())) is not None]
+    return logged_episodes(record.getMessage() for record in caplog.records)
 
 
 def test_each_ended_episode_logs_its_milestones_once(env, dataset, episodes, lift_dataset, caplog):

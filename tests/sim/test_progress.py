@@ -7,7 +7,13 @@ from conversion.demos.experts import expert_class, operators_for
 from conversion.demos.generate_demos import run_episode
 from lerobot_graphdiff.graph.spec import TASKS, get_task_spec
 from lerobot_graphdiff.sim.make import OSC_POSE, make_task_env
-from lerobot_graphdiff.sim.progress import EpisodeProgress, milestone_rates, parse_progress_line, task_milestones
+from lerobot_graphdiff.sim.progress import (
+    EpisodeProgress,
+    logged_episodes,
+    milestone_rates,
+    parse_progress_line,
+    task_milestones,
+)
 
 # The order each expert reaches its milestones in, a group at a time (Transport's trash goes to its bin while
 # robot0 moves the lid).
@@ -69,8 +75,9 @@ def test_a_logged_line_reads_back_and_rates_count_episodes_per_milestone():
     ]
     assert parse_progress_line(lines[0]) == {"lid_lifted": 12, "success": None}
     assert parse_progress_line(lines[1]) is None
-    assert milestone_rates(lines) == {"lid_lifted": 0.5, "success": 0.0}
-    assert milestone_rates(lines[1:2]) == {}
+    assert logged_episodes(lines) == [{"lid_lifted": 12, "success": None}, {"lid_lifted": None, "success": None}]
+    assert milestone_rates(logged_episodes(lines)) == {"lid_lifted": 0.5, "success": 0.0}
+    assert milestone_rates(logged_episodes(lines[1:2])) == {}
 
 
 def test_an_unknown_task_is_refused_naming_the_known_ones():
