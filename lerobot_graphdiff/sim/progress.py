@@ -23,28 +23,25 @@ PROGRESS_LINE = re.compile(r": episode milestones: (.*)$")
 
 @dataclass(frozen=True)
 class Milestone:
-    """A named check of ``reached(env, start)``: ``env`` is the robosuite env, ``start`` the
-    :func:`object_heights` at the episode's first step."""
+    """A named check of ``reached(env, start)``: ``env`` is the robosuite env, ``start`` the z (m) at the episode's
+    first step of every object a milestone of the task ``watches`` (see :data:`OBJECT_POSITIONS`)."""
 
     name: str
     reached: Callable[[object, dict[str, float]], bool]
+    watches: str | None = None
 
 
-def object_heights(env) -> dict[str, float]:
-    """The z (m) of every object a milestone watches, keyed by :func:`_watched_objects`' names."""
-    return {name: float(position()[2]) for name, position in _watched_objects(env).items()}
+# World position of each object whose height a milestone compares with its start.
+OBJECT_POSITIONS: dict[str, Callable[[object], np.ndarray]] = {
+    "cube": lambda env: env.sim.data.body_xpos[env.cube_body_id],
+    "nut": lambda env: env.sim.data.body_xpos[env.obj_body_id[env.nuts[env.nut_id].name]],
+    "lid": lambda env: env.transport.lid_handle_pos,
+    "hammer": lambda env: env.transport.payload_pos,
+}
 
 
-def _watched_objects(env) -> dict[str, Callable[[], np.ndarray]]:
-    name = type(env).__name__
-    if name == "Lift":
-        return {"cube": lambda: env.sim.data.body_xpos[env.cube_body_id]}
-    if name == "NutAssemblySquare":
-        nut = env.nuts[env.nut_id]
-        return {"nut": lambda: env.sim.data.body_xpos[env.obj_body_id[nut.name]]}
-    if name == "TwoArmTransport":
-        return {"lid": lambda: env.transport.lid_handle_pos, "hammer": lambda: env.transport.payload_pos}
-    raise ValueError(f"no milestones for robosuite env {name!r}")
+def _height(env, name: str) -> float:
+    return float(OBJECT_POSITIONS[name](env)[2])
 
 
 def _grasped(obj: Callable[[object], object], robots: Sequence[int] | None = None) -> Callable:
@@ -57,11 +54,11 @@ def _grasped(obj: Callable[[object], object], robots: Sequence[int] | None = Non
     return check
 
 
-def _lifted(name: str) -> Callable:
+def _lifted(name: str) -> Milestone:
     def check(env, start) -> bool:
-        return object_heights(env)[name] >= start[name] + LIFTED_M
+        return _height(env, name) >= start[name] + LIFTED_M
 
-    return check
+    return Milestone(f"{name}_lifted", check, watches=name)
 
 
 def _succeeded(env, start) -> bool:
@@ -75,13 +72,13 @@ TASK_MILESTONES: dict[str, tuple[Milestone, ...]] = {
     ),
     "NutAssemblySquare": (
         Milestone("nut_grasped", _grasped(lambda env: env.nuts[env.nut_id])),
-        Milestone("nut_lifted", _lifted("nut")),
+        _lifted("nut"),
         Milestone("success", _succeeded),
     ),
     "TwoArmTransport": (
-        Milestone("lid_lifted", _lifted("lid")),
+        _lifted("lid"),
         Milestone("trash_binned", lambda env, start: bool(env.transport.trash_in_trash_bin)),
-        Milestone("hammer_lifted", _lifted("hammer")),
+        _lifted("hammer"),
         Milestone("hammer_taken_over", _grasped(lambda env: env.transport.payload, robots=(1,))),
         Milestone("hammer_binned", lambda env, start: bool(env.transport.payload_in_target_bin)),
         Milestone("success", _succeeded),
@@ -104,7 +101,7 @@ class EpisodeProgress:
 
     def __init__(self, task: str, env):
         self.milestones = task_milestones(task)
-        self.start = object_heights(env)
+        self.start = {m.watches: _height(env, m.watches) for m in self.milestones if m.watches is not None}
         self.reached_at: dict[str, int | None] = {m.name: None for m in self.milestones}
 
     def update(self, step: int, env) -> None:
