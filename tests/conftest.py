@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,7 +85,6 @@ def tiny_policy_flags() -> dict[str, list[str]]:
 def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path, task: str = "Lift") -> None:
     """What a finished ``graphdiff-main --quick --policy <policy> --task <task> --output-dir <out>`` run (by the
     interpreter in ``bin_dir``) must have printed and written."""
-    import json
     import re
     import shlex
 
@@ -122,3 +124,28 @@ def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path, task: s
 def check_quick_job():
     """:func:`_check_quick_job`: the checks of a finished ``graphdiff-main --quick`` run."""
     return _check_quick_job
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(lift_dataset, tmp_path_factory, tiny_graphddpm_flags) -> Path:
+    """A GraphDDPM checkpoint trained 2 steps by the real ``lerobot-train`` on the train episodes of lift_dataset."""
+    from lerobot_graphdiff.evaluation.trajectory_metrics import episodes_in_mask
+
+    out = tmp_path_factory.mktemp("tiny_train")
+    train = episodes_in_mask(lift_dataset.root, "train")
+    cmd = [
+        str(Path(sys.executable).with_name("lerobot-train")),
+        "--policy.type=graphddpm",
+        f"--dataset.repo_id={lift_dataset.repo_id}",
+        f"--dataset.root={lift_dataset.root}",
+        f"--dataset.episodes={json.dumps(train)}",
+        *tiny_graphddpm_flags,
+        "--steps=2",
+        "--batch_size=4",
+        "--num_workers=0",
+        "--save_freq=2",
+        f"--output_dir={out / 'run'}",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    return out / "run" / "checkpoints" / "000002" / "pretrained_model"

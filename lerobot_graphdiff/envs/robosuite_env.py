@@ -202,6 +202,8 @@ class RobosuiteGraphEnv(gym.Env):
         self._elapsed_steps = 0
         self._last_obs: dict[str, np.ndarray] | None = None
         self._progress: EpisodeProgress | None = None  # None once the ended episode's milestones are logged
+        # The milestones of the episode that ended last (name -> first step or None); None while one runs.
+        self.last_episode_milestones: dict[str, int | None] | None = None
 
     # --- robosuite -----------------------------------------------------------------------------------------
     @property
@@ -272,6 +274,7 @@ class RobosuiteGraphEnv(gym.Env):
         self._elapsed_steps = 0
         self._last_obs = self.observation()
         self._progress = EpisodeProgress(self.task, self.robosuite_env)
+        self.last_episode_milestones = None
         return self._last_obs, {"is_success": self.is_success(), "sim_unstable": False}
 
     def step(self, action):
@@ -301,6 +304,7 @@ class RobosuiteGraphEnv(gym.Env):
     def _end_episode(self) -> None:
         """Log the episode's milestones (``PROGRESS_LINE``), once, however often the ended episode is stepped."""
         if self._progress is not None:
+            self.last_episode_milestones = dict(self._progress.reached_at)
             logger.info("%s: episode milestones: %s", self.task, self._progress.log_text())
             self._progress = None
 

@@ -52,6 +52,7 @@ from lerobot_graphdiff.pipelines.job_dirs import (
     start_record,
 )
 from lerobot_graphdiff.resources import SOURCE_ROOT, config_dir
+from lerobot_graphdiff.sim.make import OBJECT_DISTRIBUTIONS
 from lerobot_graphdiff.sim.progress import logged_episodes, milestone_rates
 
 if TYPE_CHECKING:
@@ -528,9 +529,11 @@ def train_stage(
     return final, how
 
 
-# The object distributions the job evaluates on, headline first: "randomised" re-samples the object sizes at every
-# reset (--env.hard_reset=true), as the demos were recorded; "fixed" keeps the env's one model (MODEL_SEED).
-EVAL_DISTRIBUTIONS = (("randomised", ("--env.hard_reset=true",)), ("fixed", ()))
+# The object distributions the job evaluates on (OBJECT_DISTRIBUTIONS, headline first) as lerobot-eval flags.
+EVAL_DISTRIBUTIONS = tuple(
+    (name, tuple(f"--env.{key}={str(value).lower()}" for key, value in env_fields.items()))
+    for name, env_fields in OBJECT_DISTRIBUTIONS.items()
+)
 # They run side by side, one core and one policy thread each (a lerobot-eval process steps its simulations on one
 # core): on two cores both take the time of one.
 EVAL_WORKERS = max(1, min(len(EVAL_DISTRIBUTIONS), _CORES))

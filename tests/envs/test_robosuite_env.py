@@ -272,8 +272,9 @@ def _logged_milestones(caplog) -> list[dict]:
 
 
 def test_each_ended_episode_logs_its_milestones_once(env, dataset, episodes, lift_dataset, caplog):
-    """A replayed demo logs the steps it grasped and lifted the cube at, when it succeeds; an episode that ends
-    unstable logs its own line, and stepping an ended episode logs nothing more."""
+    """A replayed demo logs (and keeps as ``last_episode_milestones``) the steps it grasped and lifted the cube at,
+    when it succeeds; an episode that ends unstable logs its own line, and stepping an ended episode logs nothing
+    more."""
     caplog.set_level(logging.INFO, logger="lerobot_graphdiff.envs.robosuite_env")
     episode_index, demo_name = episodes[0]
     with RobomimicFile(lift_dataset.source) as source:
@@ -285,11 +286,14 @@ def test_each_ended_episode_logs_its_milestones_once(env, dataset, episodes, lif
     env.step(np.zeros(8))
     (reached,) = _logged_milestones(caplog)
     assert 0 < reached["cube_grasped"] < reached["success"] == success_step, reached
+    assert env.last_episode_milestones == reached  # what graphdiff-trace reads
 
     env.reset(seed=0)
+    assert env.last_episode_milestones is None  # an episode runs
     env.step(np.full(8, np.nan))
     env.step(np.zeros(8))
     assert _logged_milestones(caplog)[1:] == [{"cube_grasped": None, "success": None}]
+    assert env.last_episode_milestones == {"cube_grasped": None, "success": None}
 
 
 # --- seeds ----------------------------------------------------------------------------------------------------

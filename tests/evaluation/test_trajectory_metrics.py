@@ -2,9 +2,6 @@
 
 import json
 import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,28 +29,6 @@ def test_window_metrics_definitions():
     assert m.waypoint_variance == pytest.approx(0.25)  # two samples 1 apart: variance 0.25 per waypoint
     assert m.smoothness_ground_truth == pytest.approx((1.0 + 2.0) / 2)  # |steps| summed over dims, mean over h
     assert m.smoothness == pytest.approx(m.smoothness_ground_truth)  # a constant offset changes no velocity step
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(lift_dataset, tmp_path_factory, tiny_graphddpm_flags):
-    out = tmp_path_factory.mktemp("metrics_train")
-    train = episodes_in_mask(lift_dataset.root, "train")
-    cmd = [
-        str(Path(sys.executable).with_name("lerobot-train")),
-        "--policy.type=graphddpm",
-        f"--dataset.repo_id={lift_dataset.repo_id}",
-        f"--dataset.root={lift_dataset.root}",
-        f"--dataset.episodes={json.dumps(train)}",
-        *tiny_graphddpm_flags,
-        "--steps=2",
-        "--batch_size=4",
-        "--num_workers=0",
-        "--save_freq=2",
-        f"--output_dir={out / 'run'}",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
-    return out / "run" / "checkpoints" / "000002" / "pretrained_model"
 
 
 @pytest.mark.slow
