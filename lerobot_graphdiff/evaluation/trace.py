@@ -108,9 +108,9 @@ def first_step_outside(
     actions: np.ndarray, low: np.ndarray, high: np.ndarray, margin: float = 0.5
 ) -> tuple[int, int] | None:
     """(step, action index) of the first entry of ``actions`` (T, A) outside [low - m, high + m] with
-    m = ``margin`` * (high - low), or None when every command stays within it."""
+    m = ``margin`` * (high - low), or not finite, or None when every command stays within it."""
     span = margin * (high - low)
-    outside = (actions < low - span) | (actions > high + span)
+    outside = ~np.isfinite(actions) | (actions < low - span) | (actions > high + span)
     hits = np.argwhere(outside)
     return (int(hits[0, 0]), int(hits[0, 1])) if len(hits) else None
 

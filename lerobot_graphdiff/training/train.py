@@ -1,12 +1,15 @@
 """``lerobot-train`` with the training items held in memory (``graphdiff-train``, :func:`use_cached_items`).
 
 Same arguments, config files, checkpoints and logging as ``lerobot-train``: it *is* LeRobot's train loop, with
-only the dataset factory wrapped so that datasets without cameras are served from
+the dataset factory wrapped so that datasets without cameras are served from
 :class:`~lerobot_graphdiff.training.cached_dataset.CachedFrameDataset` (GraphDDPM on Lift: 410-470 instead of
 57-79 samples/s on 2 CPU cores, where LeRobotDataset's window construction is the bottleneck). Datasets with
 cameras are passed through unchanged.
 
-One departure, for exact resumes: LeRobot restores the random state of a checkpoint before it builds the data
+Two departures. A graph policy fine-tuned from a checkpoint (``--policy.path`` with a dataset) keeps its
+processors' floor on every normalisation range: lerobot-train rebuilds the pretrained pipeline with the dataset's
+raw statistics, under which a node feature that hardly varies in the demos is scaled by its near-zero range
+(docs/results.md measured NaN commands from it). And, for exact resumes: LeRobot restores the random state of a checkpoint before it builds the data
 iterator, whose base seed then takes one draw from torch's global generator that the uninterrupted run took at
 step 0. The resumed run's diffusion noise and timesteps were one draw off (different losses from step 4 on).
 Here the first data iterator of a resumed run leaves the restored stream as it found it.
@@ -60,9 +63,36 @@ def _keep_random_stream_on_resume(lerobot_train) -> None:
     torch.utils.data.DataLoader.__iter__ = iterator_keeping_restored_state
 
 
+def _floored_fine_tune_stats(lerobot_train) -> None:
+    """A graph policy fine-tuned from ``--policy.path`` keeps its normalisation floor: lerobot-train rebuilds a
+    pretrained pipeline with the dataset's raw statistics (its ``normalizer_processor`` / ``unnormalizer_processor``
+    overrides), which the graph processors floor (``min_normalization_range``) only when they are first made."""
+    from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
+    from lerobot_graphdiff.policies.graph_processors import normalizer_stats
+
+    make_processors = lerobot_train.make_pre_post_processors
+
+    @functools.wraps(make_processors)
+    def make_with_floor(*args, **kwargs):
+        config = kwargs.get("policy_cfg", args[0] if args else None)
+        if isinstance(config, GraphPolicyConfig):
+            for overrides, step in (
+                ("preprocessor_overrides", "normalizer_processor"),
+                ("postprocessor_overrides", "unnormalizer_processor"),
+            ):
+                override = (kwargs.get(overrides) or {}).get(step) or {}
+                if override.get("stats") is not None:
+                    override["stats"] = normalizer_stats(override["stats"], config.min_normalization_range)
+        return make_processors(*args, **kwargs)
+
+    lerobot_train.make_pre_post_processors = make_with_floor
+
+
 def use_cached_items(lerobot_train) -> None:
     """Patch LeRobot's train script module ``lerobot_train`` (``lerobot.scripts.lerobot_train``) in place: its
-    dataset factory serves datasets without cameras from memory, and a resumed run keeps the restored random
-    stream (see the module docstring). Its ``main()`` is then ``graphdiff-train``."""
+    dataset factory serves datasets without cameras from memory, a resumed run keeps the restored random stream
+    (see the module docstring), and a graph policy fine-tuned from ``--policy.path`` keeps its normalisation floor
+    (:func:`_floored_fine_tune_stats`). Its ``main()`` is then ``graphdiff-train``."""
     lerobot_train.make_train_eval_datasets = _cached_factory(lerobot_train.make_train_eval_datasets)
     _keep_random_stream_on_resume(lerobot_train)
+    _floored_fine_tune_stats(lerobot_train)

@@ -23,6 +23,8 @@ def test_first_step_outside_finds_the_first_command_beyond_the_margin():
     assert first_step_outside(actions, low, high, margin=0.5) == (2, 1)  # 3.5 > 2 + 1; the rows before are within
     assert first_step_outside(actions, low, high, margin=0.0) == (1, 0)  # without a margin, -1.9 is already out
     assert first_step_outside(actions[:2], low, high, margin=0.5) is None
+    actions[1, 1] = np.nan  # a policy that outputs NaN has left its range too
+    assert first_step_outside(actions, low, high, margin=0.5) == (1, 1)
 
 
 @pytest.mark.parametrize(

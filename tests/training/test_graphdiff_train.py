@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -56,10 +57,13 @@ def _losses(log: str) -> list[float]:
 
 def _assert_same_tensors(a: Path, b: Path) -> int:
     """Every tensor of safetensors file ``a`` equals ``b``'s (same keys); the number of tensors."""
-    left, right = load_file(a), load_file(b)
+    return _assert_same_tensors_in(load_file(a), load_file(b), a.name)
+
+
+def _assert_same_tensors_in(left: dict, right: dict, name: str = "") -> int:
     assert sorted(left) == sorted(right)
     for key in left:
-        torch.testing.assert_close(left[key], right[key], rtol=0, atol=0, msg=f"{a.name}: {key}")
+        torch.testing.assert_close(left[key], right[key], rtol=0, atol=0, msg=f"{name}: {key}")
     return len(left)
 
 
@@ -102,3 +106,38 @@ def test_a_resumed_run_equals_an_uninterrupted_one(lift_dataset, tmp_path, tiny_
     )
     weights = load_file(checkpoints / "000006/pretrained_model/model.safetensors")
     assert any(key.startswith("ema_model.") for key in weights), "the EMA weights are part of the checkpoint"
+
+
+def _normalizer_state(checkpoint: Path) -> dict[str, torch.Tensor]:
+    (path,) = checkpoint.glob("policy_preprocessor_step_*_normalizer_processor.safetensors")
+    return load_file(path)
+
+
+def test_a_fine_tuned_graph_policy_keeps_its_normalisation_floor(lift_dataset, tiny_checkpoint, tmp_path):
+    """Fine-tuning from ``--policy.path``, lerobot-train rebuilds the processors with the dataset's raw statistics;
+    graphdiff-train floors them as the checkpoint's first training did (the same data: the same statistics)."""
+    config = json.loads((tiny_checkpoint / "train_config.json").read_text())
+    args = [
+        f"--policy.path={tiny_checkpoint}",
+        "--policy.push_to_hub=false",
+        f"--dataset.repo_id={lift_dataset.repo_id}",
+        f"--dataset.root={lift_dataset.root}",
+        f"--dataset.episodes={json.dumps(config['dataset']['episodes'])}",
+        "--steps=1",
+        "--save_freq=1",
+        "--batch_size=4",
+        "--num_workers=0",
+        "--wandb.enable=false",
+    ]
+    fine_tuned = {}
+    for script in ("graphdiff-train", "lerobot-train"):
+        _train(script, [*args, f"--output_dir={tmp_path / script}"])
+        fine_tuned[script] = _normalizer_state(tmp_path / script / "checkpoints" / "000001" / "pretrained_model")
+    original = _normalizer_state(tiny_checkpoint)
+    assert _assert_same_tensors_in(original, fine_tuned["graphdiff-train"]) > 0
+    # The premise: lerobot-train's own statistics hold ranges narrower than the floor (the robot nodes' rot6d
+    # columns are constant zeros).
+    key, floor = "observation.graph.node_features", config["policy"]["min_normalization_range"]
+    raw = fine_tuned["lerobot-train"]
+    assert bool(((raw[f"{key}.max"] - raw[f"{key}.min"]) < floor - 1e-6).any())
+    assert bool(((original[f"{key}.max"] - original[f"{key}.min"]) >= floor - 1e-6).all())
