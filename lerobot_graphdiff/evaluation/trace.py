@@ -32,7 +32,8 @@ ARRAYS = ("node_positions", "node_features", "actions", "action_low", "action_hi
 @dataclass
 class EpisodeTrace:
     """One closed-loop episode. Row ``t`` of every array is step ``t``: the scene graph the policy observed and the
-    action it then sent (env units: joint velocities in rad/s and gripper commands, the postprocessor's output).
+    action it then sent, in the env's units (per robot: joint velocities / 1.5 rad/s, nominally in [-1, 1], then the
+    gripper command), as the env received it, before its controller clips it.
 
     Attributes:
         seed, objects: the env reset's seed and object distribution (a key of ``OBJECT_DISTRIBUTIONS``).
@@ -127,21 +128,25 @@ def trace_episodes(
 
     ``task`` defaults to the task the checkpoint was trained on (its graph topology); a checkpoint without one
     (LeRobot's ``diffusion``) needs it. ``policy_overrides`` set config fields before the policy is built (default:
-    the job's evaluation sampler, in float32).
+    the job's evaluation sampler, in float32). The job evaluates with one policy thread (``OMP_NUM_THREADS=1``): run
+    with the same for the job's own floating-point results.
     """
     from lerobot.envs.factory import make_env, make_env_pre_post_processors
     from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
 
     from lerobot_graphdiff.envs.configuration_robosuite import RobosuiteEnvConfig
     from lerobot_graphdiff.graph.spec import get_task_spec
-    from lerobot_graphdiff.pipelines.main_job import EVAL_SAMPLER
+    from lerobot_graphdiff.pipelines.main_job import EVAL_POLICY_FIELDS
     from lerobot_graphdiff.policies.loading import load_policy
 
     if objects not in OBJECT_DISTRIBUTIONS:
         raise ValueError(f"objects must be one of {sorted(OBJECT_DISTRIBUTIONS)}, got {objects!r}")
-    overrides = {**EVAL_SAMPLER, "use_amp": False} if policy_overrides is None else policy_overrides
+    overrides = EVAL_POLICY_FIELDS if policy_overrides is None else policy_overrides
     policy, preprocessor, postprocessor = load_policy(checkpoint, overrides=overrides)
-    task = task or (getattr(policy.config, "graph_topology", None) or {}).get("task")
+    trained_on = (getattr(policy.config, "graph_topology", None) or {}).get("task")
+    if task is not None and trained_on is not None and task != trained_on:
+        raise ValueError(f"{checkpoint}: the checkpoint was trained on {trained_on}, not {task}")
+    task = task or trained_on
     if task is None:
         raise ValueError(f"{checkpoint}: the checkpoint names no task (no graph topology); pass the task")
     spec = get_task_spec(task)
@@ -164,7 +169,7 @@ def trace_episodes(
                 positions.append(observation["graph.node_positions"][0].copy())
                 features.append(observation["graph.node_features"][0].copy())
                 batch = preprocess_observation(observation)
-                batch["task"] = [spec.description]
+                batch["task"] = list(vector_env.call("task_description"))
                 batch = preprocessor(env_pre(batch))
                 with torch.inference_mode():
                     action = postprocessor(policy.select_action(batch))
@@ -185,7 +190,7 @@ def trace_episodes(
                 actions=np.stack(actions),
                 action_low=low,
                 action_high=high,
-                success=milestones["success"] is not None,  # every task's last milestone is the env's success
+                success=milestones["success"] is not None,  # the env's success check, as its info["is_success"]
                 milestones=milestones,
             )
     finally:

@@ -103,9 +103,15 @@ UNSTABLE_LINE = re.compile(r"simulation unstable at step \d+")
 EVAL_SAMPLER = {"noise_scheduler_type": "DDIM", "num_inference_steps": 10}
 # Evaluations run in float32, also for a policy trained under autocast (`use_amp`), which lerobot-eval would otherwise
 # apply to inference too (bfloat16 on a CPU): docs/results.md (Square) has what that costs.
-EVAL_POLICY_OVERRIDES = tuple(f"--policy.{key}={value}" for key, value in EVAL_SAMPLER.items()) + (
-    "--policy.use_amp=false",
-)
+EVAL_POLICY_FIELDS = {**EVAL_SAMPLER, "use_amp": False}
+
+
+def cli_value(value) -> str:
+    """A config value as a draccus command-line value (booleans lower case)."""
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+EVAL_POLICY_OVERRIDES = tuple(f"--policy.{key}={cli_value(value)}" for key, value in EVAL_POLICY_FIELDS.items())
 
 
 @dataclass(frozen=True)
@@ -531,7 +537,7 @@ def train_stage(
 
 # The object distributions the job evaluates on (OBJECT_DISTRIBUTIONS, headline first) as lerobot-eval flags.
 EVAL_DISTRIBUTIONS = tuple(
-    (name, tuple(f"--env.{key}={str(value).lower()}" for key, value in env_fields.items()))
+    (name, tuple(f"--env.{key}={cli_value(value)}" for key, value in env_fields.items()))
     for name, env_fields in OBJECT_DISTRIBUTIONS.items()
 )
 # They run side by side, one core and one policy thread each (a lerobot-eval process steps its simulations on one

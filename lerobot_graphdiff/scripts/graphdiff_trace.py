@@ -14,6 +14,7 @@ from pathlib import Path
 
 from lerobot_graphdiff.evaluation.trace import EpisodeTrace, trace_episodes
 from lerobot_graphdiff.sim.make import OBJECT_DISTRIBUTIONS
+from lerobot_graphdiff.sim.progress import format_milestones
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -28,13 +29,16 @@ def parse_seeds(text: str) -> list[int]:
         if hi < lo:
             raise ValueError(f"--seeds: the range {part.strip()!r} is empty")
         seeds.extend(range(lo, hi + 1))
+    repeated = sorted({seed for seed in seeds if seeds.count(seed) > 1})
+    if repeated:
+        raise ValueError(f"--seeds: {repeated} listed more than once")
     return seeds
 
 
 def describe(trace: EpisodeTrace, margin: float) -> str:
     """One line: outcome, milestones, and where the commands first leave the demos' range."""
     outcome = "success" if trace.success else "failure"
-    reached = " ".join(f"{name}={'-' if step is None else step}" for name, step in trace.milestones.items())
+    reached = format_milestones(trace.milestones)
     outside = trace.first_step_outside(margin)
     low, high = trace.action_low, trace.action_high
     if outside is None:
@@ -63,17 +67,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import torch
+
     args = build_parser().parse_args(argv)
+    torch.set_num_threads(1)  # as the job's evaluations: the same floating-point results
+    printed = 0
     try:
         seeds = parse_seeds(args.seeds)
         if not (args.checkpoint / "config.json").is_file():
             raise FileNotFoundError(f"--checkpoint {args.checkpoint}: no config.json (not a pretrained_model dir)")
-        traces = trace_episodes(args.checkpoint, seeds, args.task, args.objects, args.episode_length)
-        for trace in traces:
+        for trace in trace_episodes(args.checkpoint, seeds, args.task, args.objects, args.episode_length):
             print(describe(trace, args.margin), flush=True)
             if args.output_dir is not None:
                 trace.save(args.output_dir / f"{trace.objects}_seed{trace.seed}.npz")
+            printed += 1
     except (FileNotFoundError, ValueError) as err:
+        if printed:  # the inputs were fine: a failure mid-run is a bug, with its traceback
+            raise
         print(f"graphdiff-trace: error: {err}", file=sys.stderr)
         return 2
     return 0

@@ -111,7 +111,12 @@ class EpisodeProgress:
 
     def log_text(self) -> str:
         """``name=step`` per milestone (``name=-`` if not reached), the payload of :data:`PROGRESS_LINE`."""
-        return " ".join(f"{name}={'-' if step is None else step}" for name, step in self.reached_at.items())
+        return format_milestones(self.reached_at)
+
+
+def format_milestones(reached: dict[str, int | None]) -> str:
+    """``name=step`` per milestone of ``reached`` (name -> first step or None), ``name=-`` if not reached."""
+    return " ".join(f"{name}={'-' if step is None else step}" for name, step in reached.items())
 
 
 def parse_progress_line(line: str) -> dict[str, int | None] | None:

@@ -1,4 +1,5 @@
-"""``lerobot-train`` with the training items held in memory (``graphdiff-train``, :func:`use_cached_items`).
+"""``lerobot-train`` with the training items held in memory, and two fixes (``graphdiff-train``,
+:func:`use_cached_items`).
 
 Same arguments, config files, checkpoints and logging as ``lerobot-train``: it *is* LeRobot's train loop, with
 the dataset factory wrapped so that datasets without cameras are served from
@@ -6,13 +7,14 @@ the dataset factory wrapped so that datasets without cameras are served from
 57-79 samples/s on 2 CPU cores, where LeRobotDataset's window construction is the bottleneck). Datasets with
 cameras are passed through unchanged.
 
-Two departures. A graph policy fine-tuned from a checkpoint (``--policy.path`` with a dataset) keeps its
-processors' floor on every normalisation range: lerobot-train rebuilds the pretrained pipeline with the dataset's
-raw statistics, under which a node feature that hardly varies in the demos is scaled by its near-zero range
-(docs/results.md measured NaN commands from it). And, for exact resumes: LeRobot restores the random state of a checkpoint before it builds the data
-iterator, whose base seed then takes one draw from torch's global generator that the uninterrupted run took at
-step 0. The resumed run's diffusion noise and timesteps were one draw off (different losses from step 4 on).
-Here the first data iterator of a resumed run leaves the restored stream as it found it.
+Two departures. A graph policy fine-tuned from a checkpoint (``--policy.path`` with a dataset) keeps the
+checkpoint's normalisation statistics: lerobot-train rebuilds the pretrained pipeline with the dataset's raw ones,
+without the graph processors' floor, under which a node feature that hardly varies in the demos is scaled by its
+near-zero range (docs/results.md measured NaN commands from it). And, for exact resumes: LeRobot restores the
+random state of a checkpoint before it builds the data iterator, whose base seed then takes one draw from torch's
+global generator that the uninterrupted run took at step 0. The resumed run's diffusion noise and timesteps were
+one draw off (different losses from step 4 on). Here the first data iterator of a resumed run leaves the restored
+stream as it found it.
 """
 
 from __future__ import annotations
@@ -63,36 +65,37 @@ def _keep_random_stream_on_resume(lerobot_train) -> None:
     torch.utils.data.DataLoader.__iter__ = iterator_keeping_restored_state
 
 
-def _floored_fine_tune_stats(lerobot_train) -> None:
-    """A graph policy fine-tuned from ``--policy.path`` keeps its normalisation floor: lerobot-train rebuilds a
-    pretrained pipeline with the dataset's raw statistics (its ``normalizer_processor`` / ``unnormalizer_processor``
-    overrides), which the graph processors floor (``min_normalization_range``) only when they are first made."""
+def _keep_checkpoint_stats_on_fine_tune(lerobot_train) -> None:
+    """A graph policy fine-tuned from ``--policy.path`` keeps its checkpoint's normalisation statistics, as a resumed
+    run does: lerobot-train would rebuild the pretrained pipeline's normaliser and unnormaliser with the dataset's raw
+    statistics, skipping the floor the graph processors put on every range (``min_normalization_range``) and
+    leaving the graph-position step (not overridden) on the checkpoint's scale, two sets of statistics at once."""
     from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
-    from lerobot_graphdiff.policies.graph_processors import normalizer_stats
 
     make_processors = lerobot_train.make_pre_post_processors
 
     @functools.wraps(make_processors)
-    def make_with_floor(*args, **kwargs):
+    def make_keeping_stats(*args, **kwargs):
         config = kwargs.get("policy_cfg", args[0] if args else None)
-        if isinstance(config, GraphPolicyConfig):
+        if isinstance(config, GraphPolicyConfig) and kwargs.get("pretrained_path") is not None:
             for overrides, step in (
                 ("preprocessor_overrides", "normalizer_processor"),
                 ("postprocessor_overrides", "unnormalizer_processor"),
             ):
-                override = (kwargs.get(overrides) or {}).get(step) or {}
-                if override.get("stats") is not None:
-                    override["stats"] = normalizer_stats(override["stats"], config.min_normalization_range)
+                if step in (kwargs.get(overrides) or {}):
+                    step_overrides = {k: v for k, v in kwargs[overrides][step].items() if k != "stats"}
+                    kwargs[overrides] = {**kwargs[overrides], step: step_overrides}
         return make_processors(*args, **kwargs)
 
-    lerobot_train.make_pre_post_processors = make_with_floor
+    lerobot_train.make_pre_post_processors = make_keeping_stats
 
 
 def use_cached_items(lerobot_train) -> None:
     """Patch LeRobot's train script module ``lerobot_train`` (``lerobot.scripts.lerobot_train``) in place: its
     dataset factory serves datasets without cameras from memory, a resumed run keeps the restored random stream
-    (see the module docstring), and a graph policy fine-tuned from ``--policy.path`` keeps its normalisation floor
-    (:func:`_floored_fine_tune_stats`). Its ``main()`` is then ``graphdiff-train``."""
+    (see the module docstring), and a graph policy fine-tuned from ``--policy.path`` keeps its checkpoint's
+    normalisation statistics (:func:`_keep_checkpoint_stats_on_fine_tune`). Its ``main()`` is then
+    ``graphdiff-train``."""
     lerobot_train.make_train_eval_datasets = _cached_factory(lerobot_train.make_train_eval_datasets)
     _keep_random_stream_on_resume(lerobot_train)
-    _floored_fine_tune_stats(lerobot_train)
+    _keep_checkpoint_stats_on_fine_tune(lerobot_train)

@@ -34,7 +34,7 @@ def test_parse_seeds(text, seeds):
     assert parse_seeds(text) == seeds
 
 
-@pytest.mark.parametrize("text", ["5-3", "a", "1000-x", ""])
+@pytest.mark.parametrize("text", ["5-3", "a", "1000-x", "", "3,1-4"])
 def test_parse_seeds_refuses_what_is_not_a_seed_list(text):
     with pytest.raises(ValueError, match="--seeds"):
         parse_seeds(text)
@@ -52,8 +52,7 @@ def test_a_trace_is_what_the_env_observed_before_each_action(lift_traces):
     assert trace.num_steps == 6 and trace.node_names == spec.node_names
     assert trace.node_positions.shape == (6, spec.num_nodes, 3) and trace.actions.shape == (6, spec.action_dim)
     assert trace.node_features.shape[:2] == (6, spec.num_nodes)
-    assert list(trace.milestones) == [m.name for m in task_milestones("Lift")]
-    assert not trace.success and trace.milestones["success"] is None
+    assert trace.milestones == {m.name: None for m in task_milestones("Lift")} and not trace.success
     # Replaying the recorded commands open loop in a fresh env from the same seed reproduces every observation.
     env = RobosuiteGraphEnv("Lift", render_mode=None)
     observation, _ = env.reset(seed=3)
@@ -68,6 +67,7 @@ def test_a_trace_is_what_the_env_observed_before_each_action(lift_traces):
 def test_traces_are_reproducible_per_seed_and_carry_the_demos_action_range(lift_traces, lift_dataset, tiny_checkpoint):
     first, again, other = lift_traces
     np.testing.assert_array_equal(first.actions, again.actions)  # the same seed: the same noise, the same episode
+    np.testing.assert_array_equal(first.node_positions, again.node_positions)  # the env reused from the same start
     assert not np.allclose(first.node_positions[0], other.node_positions[0])  # another seed: another start
     # The range is the training episodes' (the checkpoint's statistics leave the held-out episodes out), widened
     # to the policy's smallest normalisation range as its normaliser does.
@@ -98,18 +98,24 @@ def test_a_saved_trace_loads_back(lift_traces, tmp_path):
 @pytest.mark.slow
 def test_cli_prints_one_line_per_seed_and_writes_the_traces(tiny_checkpoint, tmp_path, capsys):
     out = tmp_path / "traces"
-    args = ["--checkpoint", str(tiny_checkpoint), "--seeds", "3-4", "--objects", "fixed", "--episode-length", "4"]
+    args = ["--checkpoint", str(tiny_checkpoint), "--seeds", "3-4", "--objects", "randomised", "--episode-length", "4"]
     assert main([*args, "--output-dir", str(out)]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("seed ")]
     assert [line.split(" | ")[0] for line in lines] == [
-        "seed 3 (fixed): failure after 4 steps",
-        "seed 4 (fixed): failure after 4 steps",
+        "seed 3 (randomised): failure after 4 steps",
+        "seed 4 (randomised): failure after 4 steps",
     ]
     assert all(line.split(" | ")[1] == "cube_grasped=- success=-" for line in lines)
-    assert sorted(p.name for p in out.iterdir()) == ["fixed_seed3.npz", "fixed_seed4.npz"]
-    assert EpisodeTrace.load(out / "fixed_seed3.npz").actions.shape == (4, get_task_spec("Lift").action_dim)
+    assert sorted(p.name for p in out.iterdir()) == ["randomised_seed3.npz", "randomised_seed4.npz"]
+    assert EpisodeTrace.load(out / "randomised_seed3.npz").actions.shape == (4, get_task_spec("Lift").action_dim)
 
 
 def test_cli_refuses_a_directory_that_is_no_checkpoint(tmp_path, capsys):
     assert main(["--checkpoint", str(tmp_path), "--seeds", "1"]) == 2
     assert "no config.json" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_task_the_checkpoint_was_not_trained_on_is_refused(tiny_checkpoint, capsys):
+    assert main(["--checkpoint", str(tiny_checkpoint), "--seeds", "1", "--task", "NutAssemblySquare"]) == 2
+    assert "trained on Lift, not NutAssemblySquare" in capsys.readouterr().err

@@ -108,21 +108,29 @@ def test_a_resumed_run_equals_an_uninterrupted_one(lift_dataset, tmp_path, tiny_
     assert any(key.startswith("ema_model.") for key in weights), "the EMA weights are part of the checkpoint"
 
 
-def _normalizer_state(checkpoint: Path) -> dict[str, torch.Tensor]:
-    (path,) = checkpoint.glob("policy_preprocessor_step_*_normalizer_processor.safetensors")
-    return load_file(path)
+def _processor_state(checkpoint: Path) -> dict[str, torch.Tensor]:
+    """The statistics of a checkpoint's normaliser and unnormaliser, by file and key."""
+    state = {}
+    for pattern in (
+        "policy_preprocessor_step_*_normalizer_processor",
+        "policy_postprocessor_step_*_unnormalizer_processor",
+    ):
+        (path,) = checkpoint.glob(f"{pattern}.safetensors")
+        state.update({f"{pattern}/{key}": value for key, value in load_file(path).items()})
+    return state
 
 
-def test_a_fine_tuned_graph_policy_keeps_its_normalisation_floor(lift_dataset, tiny_checkpoint, tmp_path):
-    """Fine-tuning from ``--policy.path``, lerobot-train rebuilds the processors with the dataset's raw statistics;
-    graphdiff-train floors them as the checkpoint's first training did (the same data: the same statistics)."""
+def test_a_fine_tuned_graph_policy_keeps_its_checkpoints_statistics(lift_dataset, tiny_checkpoint, tmp_path):
+    """Fine-tuning from ``--policy.path`` on other episodes, lerobot-train rebuilds the processors with those
+    episodes' raw statistics; graphdiff-train keeps the checkpoint's (floored, and consistent with its position
+    scaling), as a resumed run does."""
     config = json.loads((tiny_checkpoint / "train_config.json").read_text())
     args = [
         f"--policy.path={tiny_checkpoint}",
         "--policy.push_to_hub=false",
         f"--dataset.repo_id={lift_dataset.repo_id}",
         f"--dataset.root={lift_dataset.root}",
-        f"--dataset.episodes={json.dumps(config['dataset']['episodes'])}",
+        f"--dataset.episodes={json.dumps(config['dataset']['episodes'][:2])}",  # a subset: other statistics
         "--steps=1",
         "--save_freq=1",
         "--batch_size=4",
@@ -132,12 +140,13 @@ def test_a_fine_tuned_graph_policy_keeps_its_normalisation_floor(lift_dataset, t
     fine_tuned = {}
     for script in ("graphdiff-train", "lerobot-train"):
         _train(script, [*args, f"--output_dir={tmp_path / script}"])
-        fine_tuned[script] = _normalizer_state(tmp_path / script / "checkpoints" / "000001" / "pretrained_model")
-    original = _normalizer_state(tiny_checkpoint)
+        fine_tuned[script] = _processor_state(tmp_path / script / "checkpoints" / "000001" / "pretrained_model")
+    original = _processor_state(tiny_checkpoint)
     assert _assert_same_tensors_in(original, fine_tuned["graphdiff-train"]) > 0
-    # The premise: lerobot-train's own statistics hold ranges narrower than the floor (the robot nodes' rot6d
-    # columns are constant zeros).
-    key, floor = "observation.graph.node_features", config["policy"]["min_normalization_range"]
     raw = fine_tuned["lerobot-train"]
+    assert any(not torch.equal(raw[key], original[key]) for key in original)  # the premise: other statistics
+    # ... among them ranges narrower than the floor (the robot nodes' rot6d columns are constant zeros).
+    key, floor = "policy_preprocessor_step_*_normalizer_processor/observation.graph.node_features", 0.1
+    assert config["policy"]["min_normalization_range"] == floor
     assert bool(((raw[f"{key}.max"] - raw[f"{key}.min"]) < floor - 1e-6).any())
     assert bool(((original[f"{key}.max"] - original[f"{key}.min"]) >= floor - 1e-6).all())
