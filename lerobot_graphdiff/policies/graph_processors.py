@@ -170,15 +170,6 @@ def floor_stats_range(stats: dict, min_range: float) -> dict:
 NORMALIZED_KEYS = (OBS_NODE_FEATURES, ACTION)
 
 
-def normalizer_stats(dataset_stats: dict, min_range: float) -> dict:
-    """The statistics a graph policy's normaliser and unnormaliser use: the dataset's, of :data:`NORMALIZED_KEYS`,
-    each range floored at ``min_range`` (:func:`floor_stats_range`)."""
-    missing = [k for k in NORMALIZED_KEYS if k not in dataset_stats]
-    if missing:
-        raise ValueError(f"the dataset statistics lack {missing}: a graph policy cannot normalise them")
-    return {k: floor_stats_range(dataset_stats[k], min_range) for k in NORMALIZED_KEYS}
-
-
 def make_graph_pre_post_processors(
     config,
     dataset_stats: dict[str, dict[str, Any]] | None = None,
@@ -207,7 +198,7 @@ def make_graph_pre_post_processors(
         missing = [k for k in (*NORMALIZED_KEYS, OBS_NODE_POSITIONS) if k not in dataset_stats]
         if missing:
             raise ValueError(f"the dataset statistics lack {missing}: {config.type} cannot normalise them")
-        stats = normalizer_stats(dataset_stats, config.min_normalization_range)
+        stats = {k: floor_stats_range(dataset_stats[k], config.min_normalization_range) for k in NORMALIZED_KEYS}
         scale = isotropic_position_scale(dataset_stats[OBS_NODE_POSITIONS], origin_nodes)
         if config.standardized_positions:
             node_mean, node_std = per_node_position_standardization(
