@@ -37,6 +37,9 @@ class Operator:
     hover_jitter: radius (m) of a disk in which the hover point is displaced at random in every episode: the
         operator hovers roughly above the part and corrects on the way down, so the demos show the descent from
         off-centre states a policy reaches when its reach is a few centimetres off.
+    place_jitter: radius (m) of a disk in which a free placement point (one the task leaves to the operator, as
+        Transport's lid drop) is displaced at random in every episode, so the demos show the object set down over
+        an area and the release timed by the height, not by one point a policy must hit to the centimetre.
     grasp_height: z offset of the grasp point relative to the grasped part (m).
     yaw_offset: extra gripper yaw at the grasp (rad); experts keep it a symmetry of the grasped part.
     speed: largest translation command (fraction of ``output_max``), i.e. how fast the operator moves.
@@ -58,6 +61,7 @@ class Operator:
     approach_offset: tuple[float, float] = (0.0, 0.0)
     hover_height: float = 0.08
     hover_jitter: float = 0.0
+    place_jitter: float = 0.0
     grasp_height: float = 0.0
     yaw_offset: float = 0.0
     speed: float = 0.6
@@ -133,6 +137,12 @@ class Waypoint:
     settle_steps: int = 1
 
 
+def _disk_offset(radius: float) -> np.ndarray:
+    """A horizontal offset (3,) drawn uniformly within a disk of ``radius`` (m), from ``np.random``."""
+    angle, r = np.random.uniform(0.0, 2 * np.pi), radius * np.sqrt(np.random.uniform())
+    return r * np.array([np.cos(angle), np.sin(angle), 0.0])
+
+
 def yaw_of(rotation: np.ndarray) -> float:
     """Yaw of a gripper frame: angle of its finger axis (x) in the world xy-plane, 0 = world y."""
     finger_axis = rotation[:, 0]
@@ -197,8 +207,12 @@ class WaypointExpert(ABC):
         """This episode's hover point relative to the grasp point: the operator's approach offset and height,
         displaced uniformly within the ``hover_jitter`` disk."""
         op = self.operator
-        angle, radius = np.random.uniform(0.0, 2 * np.pi), op.hover_jitter * np.sqrt(np.random.uniform())
-        return np.array([*op.approach_offset, op.hover_height]) + radius * np.array([np.cos(angle), np.sin(angle), 0.0])
+        return np.array([*op.approach_offset, op.hover_height]) + _disk_offset(op.hover_jitter)
+
+    def place_offset(self) -> np.ndarray:
+        """This episode's horizontal displacement (3,) of a free placement point, uniform within the
+        ``place_jitter`` disk (no draw at radius 0, so demo files made before the jitter existed stay the same)."""
+        return _disk_offset(self.operator.place_jitter) if self.operator.place_jitter > 0 else np.zeros(3)
 
     def draws_regrasp(self) -> bool:
         """Whether this episode starts with a missed grasp (probability ``regrasp_rate``)."""

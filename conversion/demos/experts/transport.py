@@ -20,6 +20,10 @@ from lerobot_graphdiff.graph.rotation import nearest_equivalent, quat_xyzw_yaw, 
 
 CARRY_Z = 1.05  # above the bins' walls (~0.95)
 LID_DROP = np.array([-0.2, -0.45, 0.87])  # lid handle position when set down on the free half of table 0
+# Radius of the disk around LID_DROP in which each episode sets the lid down. From one fixed point, a policy that put
+# the lid 15 cm off met a scene it had never seen and stalled before the hammer (docs/results.md). The 30 cm lid
+# stays on the 80 x 30 cm table, clear of the start bin.
+LID_DROP_JITTER = 0.08
 HANDOVER_Z = 1.0
 HANDOVER_Y0 = -0.10  # robot0's grip at the handover (both arms near the end of their reach)
 HANDOVER_GAP = 0.13  # distance along the handle between the two grips
@@ -27,11 +31,11 @@ READY_POSE = np.array([0.0, 0.16, 1.08])  # robot1 waits here for the hammer
 
 # Operators differ in hover height, speed, pauses and gripper closing time; grasp heights, yaws and carry
 # heights are fixed by the objects and the bins' walls (lift_height, grasp_height, yaw_offset are unused).
-PROFICIENT = Operator("proficient", hover_height=0.07, speed=0.7)
+PROFICIENT = Operator("proficient", hover_height=0.07, speed=0.7, place_jitter=LID_DROP_JITTER)
 OPERATORS = (
     PROFICIENT,
-    Operator("slow_careful", hover_height=0.10, speed=0.4, pause_steps=5),
-    Operator("fast_low", hover_height=0.05, speed=0.9, close_steps=10),
+    Operator("slow_careful", hover_height=0.10, speed=0.4, pause_steps=5, place_jitter=LID_DROP_JITTER),
+    Operator("fast_low", hover_height=0.05, speed=0.9, close_steps=10, place_jitter=LID_DROP_JITTER),
 )
 
 
@@ -68,6 +72,7 @@ class TransportExpert(WaypointExpert):
         op = self.operator
         frozen: dict = {}
         natural = [self.eef_yaw(0), self.eef_yaw(1)]
+        lid_drop = LID_DROP + self.place_offset()
 
         def hold(robot: int, key: str, gripper: float) -> ArmTarget:
             """Stay where the arm is when this phase starts."""
@@ -147,11 +152,11 @@ class TransportExpert(WaypointExpert):
                 ArmTarget(np.array([*frozen.setdefault("trash0", trash())[:2], CARRY_Z]), trash_yaw, GRIPPER_CLOSED),
             ], tolerance=0.02),
             Waypoint("carry_lid_trash", lambda o: [
-                ArmTarget(np.array([*LID_DROP[:2], CARRY_Z + 0.05]), lid_yaw, GRIPPER_CLOSED),
+                ArmTarget(np.array([*lid_drop[:2], CARRY_Z + 0.05]), lid_yaw, GRIPPER_CLOSED),
                 ArmTarget(np.array([*np.asarray(o["trash_bin_pos"])[:2], CARRY_Z]), trash_yaw, GRIPPER_CLOSED),
             ], tolerance=0.02, max_steps=150),
             Waypoint("lower_lid", lambda o: [
-                ArmTarget(LID_DROP, lid_yaw, GRIPPER_CLOSED),
+                ArmTarget(lid_drop, lid_yaw, GRIPPER_CLOSED),
                 hold(1, "lower_lid", GRIPPER_OPEN),
             ], tolerance=0.015, max_steps=80),
             Waypoint("release_lid", lambda o: [

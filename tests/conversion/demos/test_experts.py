@@ -1,5 +1,5 @@
 """Experts: Lift's jittered hover point and its correction on the way down; Square's missed grasp and regrasp; demos
-recorded from a push off the expert's path."""
+recorded from a push off the expert's path; Transport's jittered lid drop point."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from conversion.demos.experts import operators_for
 from conversion.demos.experts.base import PUSHED_ENTRIES, Push
 from conversion.demos.experts.lift import LiftExpert
 from conversion.demos.experts.square import MISS_HEIGHT, MISS_SIDEWAYS, SquareExpert
+from conversion.demos.experts.transport import LID_DROP, LID_DROP_JITTER, TransportExpert
 from conversion.demos.generate_demos import _episode_seed, observe, run_episode
 from conversion.robomimic_layout import EP_META_PUSHED_AT
 from lerobot_graphdiff.sim.make import OSC_POSE, make_task_env
@@ -112,3 +113,34 @@ def test_no_push_draws_nothing_from_the_episode_generator():
     assert rng.uniform() == np.random.default_rng(5).uniform()
     command = Push.draw(dataclasses.replace(operator, push_rate=1.0), 2, np.random.default_rng(5)).command
     assert command.shape == (2, 7) and not command[:, [3, 4, 6]].any() and command[:, list(PUSHED_ENTRIES)].all()
+
+
+def test_the_transport_lid_is_set_down_within_its_disk_around_the_drop_point():
+    """Each episode lowers the lid to its own point of the ``place_jitter`` disk around ``LID_DROP`` (the release
+    is the same), reproducibly from the generator's per-attempt seed; at radius 0 nothing is drawn."""
+    operator = operators_for("TwoArmTransport", "ph")[0]
+    assert operator.place_jitter == LID_DROP_JITTER > 0
+    env = make_task_env("TwoArmTransport", controller=OSC_POSE)
+    try:
+        env.reset()
+        obs = observe(env)
+
+        def lid_drop(op, seed):
+            np.random.seed(seed)
+            phases = {phase.name: phase for phase in TransportExpert(env, op).plan(obs)}
+            carry, lower = (phases[name].targets(obs)[0].pos for name in ("carry_lid_trash", "lower_lid"))
+            np.testing.assert_allclose(carry[:2], lower[:2])  # carried over the point it is lowered to
+            return lower
+
+        drops = np.array([lid_drop(operator, seed) for seed in range(8)])
+        offsets = np.linalg.norm(drops[:, :2] - LID_DROP[:2], axis=1)
+        assert np.all(offsets <= LID_DROP_JITTER + 1e-9) and offsets.std() > 1e-3, offsets
+        np.testing.assert_allclose(drops[:, 2], LID_DROP[2])
+        np.testing.assert_allclose(lid_drop(operator, 3), drops[3])
+        fixed = dataclasses.replace(operator, place_jitter=0.0)
+        np.testing.assert_allclose(lid_drop(fixed, 0), LID_DROP)
+        np.random.seed(0)
+        TransportExpert(env, fixed).plan(obs)
+        assert np.random.uniform() == np.random.RandomState(0).uniform(), "radius 0 drew from np.random"
+    finally:
+        env.close()
