@@ -157,6 +157,7 @@ def trace_episodes(
     vector_env = next(iter(next(iter(make_env(env_cfg, n_envs=1, use_async_envs=False).values())).values()))
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy.config)
     env = vector_env.envs[0]  # the one sub-env, under LeRobot's wrappers
+    task_strings = list(vector_env.call("task_description"))  # what lerobot-eval adds to every observation
     try:
         for seed in seeds:
             torch.manual_seed(seed)
@@ -169,7 +170,7 @@ def trace_episodes(
                 positions.append(observation["graph.node_positions"][0].copy())
                 features.append(observation["graph.node_features"][0].copy())
                 batch = preprocess_observation(observation)
-                batch["task"] = list(vector_env.call("task_description"))
+                batch["task"] = task_strings
                 batch = preprocessor(env_pre(batch))
                 with torch.inference_mode():
                     action = postprocessor(policy.select_action(batch))
