@@ -43,6 +43,8 @@ class Operator:
     grasp_height: z offset of the grasp point relative to the grasped part (m).
     yaw_offset: extra gripper yaw at the grasp (rad); experts keep it a symmetry of the grasped part.
     speed: largest translation command (fraction of ``output_max``), i.e. how fast the operator moves.
+    loaded_speed: ``speed`` in the phases that move a load which swings when moved fast (``Waypoint.loaded``:
+        Transport's hammer); None keeps ``speed``.
     gain: P gain (1 = command the whole remaining error each step, before clipping).
     pause_steps: steps the operator waits at the hover point and after closing the gripper.
     close_steps: steps the gripper command is held closed before lifting.
@@ -65,6 +67,7 @@ class Operator:
     grasp_height: float = 0.0
     yaw_offset: float = 0.0
     speed: float = 0.6
+    loaded_speed: float | None = None
     gain: float = 1.0
     pause_steps: int = 0
     close_steps: int = 12
@@ -125,7 +128,8 @@ class Waypoint:
     moving objects) is tracked until every arm is within ``tolerance`` (m) and the phase is at least
     ``hold_steps`` old, or until ``max_steps``. ``tolerance=None`` means only ``hold_steps`` ends the phase.
     ``speed_scale`` scales the operator's speed in this phase (e.g. a careful final descent);
-    ``settle_steps`` is how many consecutive steps the arms must stay within ``tolerance`` (no overshoot).
+    ``settle_steps`` is how many consecutive steps the arms must stay within ``tolerance`` (no overshoot);
+    ``loaded`` marks a phase that moves a swinging load, driven at the operator's ``loaded_speed``.
     """
 
     name: str
@@ -135,6 +139,7 @@ class Waypoint:
     max_steps: int = 120
     speed_scale: float = 1.0
     settle_steps: int = 1
+    loaded: bool = False
 
 
 def _disk_offset(radius: float) -> np.ndarray:
@@ -219,10 +224,9 @@ class WaypointExpert(ABC):
         return bool(np.random.uniform() < self.operator.regrasp_rate)
 
     # --- control --------------------------------------------------------------------------------------------
-    def arm_action(self, robot: int, target: ArmTarget, speed_scale: float = 1.0) -> np.ndarray:
-        """OSC_POSE delta action (7,) moving ``robot`` toward ``target`` (P-control, clipped to the speed)."""
+    def arm_action(self, robot: int, target: ArmTarget, speed: float) -> np.ndarray:
+        """OSC_POSE delta action (7,) moving ``robot`` toward ``target`` (P-control, clipped to ``speed``)."""
         op = self.operator
-        speed = op.speed * speed_scale
         to_base = self.base_rotation(robot).T
         pos_error = to_base @ (target.pos - self.eef_pos(robot))
         translation = op.gain * pos_error / OSC_POSITION_SCALE
@@ -237,10 +241,10 @@ class WaypointExpert(ABC):
     def policy(self, obs: dict) -> np.ndarray:
         """Action for the current step (all robots concatenated); advances the phase when its target is reached."""
         if self.finished:
-            targets, speed_scale = self._hold_targets, 1.0
+            targets, speed = self._hold_targets, self.operator.speed
         else:
             phase = self._phases[self._phase]
-            speed_scale = phase.speed_scale
+            speed = phase.speed_scale * self._phase_speed(phase)
             targets = phase.targets(obs)
             self._hold_targets = [ArmTarget(t.pos.copy(), t.yaw, t.gripper) for t in targets]
             self._phase_steps += 1
@@ -252,4 +256,8 @@ class WaypointExpert(ABC):
             if (settled and self._phase_steps >= phase.hold_steps) or self._phase_steps >= phase.max_steps:
                 self._phase += 1
                 self._phase_steps = self._settled_steps = 0
-        return np.concatenate([self.arm_action(i, t, speed_scale) for i, t in enumerate(targets)])
+        return np.concatenate([self.arm_action(i, t, speed) for i, t in enumerate(targets)])
+
+    def _phase_speed(self, phase: Waypoint) -> float:
+        loaded_speed = self.operator.loaded_speed
+        return loaded_speed if phase.loaded and loaded_speed is not None else self.operator.speed

@@ -31,7 +31,10 @@ READY_POSE = np.array([0.0, 0.16, 1.08])  # robot1 waits here for the hammer
 
 # Operators differ in hover height, speed, pauses and gripper closing time; grasp heights, yaws and carry
 # heights are fixed by the objects and the bins' walls (lift_height, grasp_height, yaw_offset are unused).
-PROFICIENT = Operator("proficient", hover_height=0.07, speed=0.7, place_jitter=LID_DROP_JITTER)
+# The proficient operator moves the lid and the trash at full speed, and the hammer, from its lift on, at 0.7: at
+# full speed the hammer swings in robot0's grip and robot1 misses the handover (0 of 12 test episodes). Demos are
+# ~550 steps instead of ~600 (all at 0.7), leaving a policy 150 of the 700-step limit to catch up after a retry.
+PROFICIENT = Operator("proficient", hover_height=0.07, speed=1.0, loaded_speed=0.7, place_jitter=LID_DROP_JITTER)
 OPERATORS = (
     PROFICIENT,
     Operator("slow_careful", hover_height=0.10, speed=0.4, pause_steps=5, place_jitter=LID_DROP_JITTER),
@@ -183,20 +186,20 @@ class TransportExpert(WaypointExpert):
             Waypoint("lift_hammer", lambda o: [
                 ArmTarget(np.array([*frozen.setdefault("hammer0", self.eef_pos(0))[:2], CARRY_Z]), self.eef_yaw(0), GRIPPER_CLOSED),
                 ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
-            ], tolerance=0.02),
+            ], tolerance=0.02, loaded=True),
             # handover over the gap
             Waypoint("present_hammer", lambda o: [
                 handover_target(),
                 ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
-            ], tolerance=0.006, settle_steps=4, max_steps=200, speed_scale=0.7),
+            ], tolerance=0.006, settle_steps=4, max_steps=200, speed_scale=0.7, loaded=True),
             Waypoint("above_handover", lambda o: [
                 hold(0, "above_handover", GRIPPER_CLOSED),
                 ArmTarget(hammer_point(grip1_along) + hover * up, self._yaw_across(1, robot1_side(), natural[1]), GRIPPER_OPEN),
-            ], tolerance=0.01, max_steps=150),
+            ], tolerance=0.01, max_steps=150, loaded=True),
             Waypoint("take_hammer", lambda o: [
                 hold(0, "above_handover", GRIPPER_CLOSED),
                 ArmTarget(hammer_point(grip1_along), self._yaw_across(1, robot1_side(), natural[1]), GRIPPER_OPEN),
-            ], tolerance=0.006, max_steps=80, speed_scale=0.6),
+            ], tolerance=0.006, max_steps=80, speed_scale=0.6, loaded=True),
             Waypoint("close_handover", lambda o: [
                 hold(0, "above_handover", GRIPPER_CLOSED),
                 hold(1, "close_handover", GRIPPER_CLOSED),
@@ -213,11 +216,11 @@ class TransportExpert(WaypointExpert):
             Waypoint("carry_hammer", lambda o: [
                 hold(0, "carry_hammer", GRIPPER_OPEN),
                 place_target(),
-            ], tolerance=0.01, settle_steps=3, max_steps=200),
+            ], tolerance=0.01, settle_steps=3, max_steps=200, loaded=True),
             Waypoint("lower_hammer", lambda o: [
                 hold(0, "carry_hammer", GRIPPER_OPEN),
                 ArmTarget(place_target().pos - np.array([0.0, 0.0, 0.12]), place_target().yaw, GRIPPER_CLOSED),
-            ], tolerance=0.015, max_steps=60, speed_scale=0.6),
+            ], tolerance=0.015, max_steps=60, speed_scale=0.6, loaded=True),
             Waypoint("release_hammer", lambda o: [
                 hold(0, "carry_hammer", GRIPPER_OPEN),
                 hold(1, "release_hammer", GRIPPER_OPEN),
