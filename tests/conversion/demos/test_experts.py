@@ -1,5 +1,5 @@
 """Experts: Lift's jittered hover point and its correction on the way down; Square's missed grasp and regrasp; demos
-recorded from a push off the expert's path; Transport's jittered lid drop point."""
+recorded from a push off the expert's path; Transport's jittered lid drop point and its slower hammer phases."""
 
 from __future__ import annotations
 
@@ -142,5 +142,37 @@ def test_the_transport_lid_is_set_down_within_its_disk_around_the_drop_point():
         np.random.seed(0)
         TransportExpert(env, fixed).plan(obs)
         assert np.random.uniform() == np.random.RandomState(0).uniform(), "radius 0 drew from np.random"
+    finally:
+        env.close()
+
+
+def test_the_transport_hammer_phases_move_at_the_operators_loaded_speed():
+    """The proficient operator commands its full speed on the way to the lid and the trash and ``loaded_speed``
+    (times the phase's own scale) once it moves the hammer; an operator without one keeps its speed throughout."""
+    proficient = operators_for("TwoArmTransport", "ph")[0]
+    assert proficient.loaded_speed is not None and proficient.loaded_speed < proficient.speed
+    env = make_task_env("TwoArmTransport", controller=OSC_POSE)
+    try:
+        env.reset()
+        obs = observe(env)
+
+        def translation_commands(op, phase_name):
+            """Both arms' translation command norms on the first step of ``phase_name`` (targets far off)."""
+            expert = TransportExpert(env, op)
+            expert.reset(obs)
+            names = [phase.name for phase in expert._phases]
+            expert._phase = names.index(phase_name)
+            action = expert.policy(obs).reshape(2, 7)
+            return np.linalg.norm(action[:, :3], axis=1), expert._phases[names.index(phase_name)]
+
+        norms, phase = translation_commands(proficient, "high_lid_trash")
+        assert not phase.loaded
+        np.testing.assert_allclose(norms, proficient.speed)
+        norms, phase = translation_commands(proficient, "present_hammer")
+        assert phase.loaded
+        np.testing.assert_allclose(norms[0], proficient.loaded_speed * phase.speed_scale)
+        unloaded = dataclasses.replace(proficient, loaded_speed=None)
+        norms, phase = translation_commands(unloaded, "present_hammer")
+        np.testing.assert_allclose(norms[0], unloaded.speed * phase.speed_scale)
     finally:
         env.close()
