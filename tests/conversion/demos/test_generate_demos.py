@@ -35,7 +35,7 @@ GENERATED = {
     "lift_mh": ("Lift", 3, 1, "mh", None),
     "square_mh": ("NutAssemblySquare", 2, 0, "mh", None),
     "square_pushed": ("NutAssemblySquare", 2, 0, "ph", 1.0),  # every demo recorded from a push on
-    "transport_ph": ("TwoArmTransport", 1, 0, "ph", None),  # ~600 steps: one demo only
+    "transport_ph": ("TwoArmTransport", 1, 0, "ph", None),  # ~550 steps: one demo only
 }
 
 
