@@ -31,9 +31,10 @@ READY_POSE = np.array([0.0, 0.16, 1.08])  # robot1 waits here for the hammer
 
 # Operators differ in hover height, speed, pauses and gripper closing time; grasp heights, yaws and carry
 # heights are fixed by the objects and the bins' walls (lift_height, grasp_height, yaw_offset are unused).
-# The proficient operator moves the lid and the trash at full speed, and the hammer, from its lift on, at 0.7: at
-# full speed the hammer swings in robot0's grip and robot1 misses the handover (0 of 12 test episodes). Demos are
-# ~550 steps instead of ~600 (all at 0.7), leaving a policy 150 of the 700-step limit to catch up after a retry.
+# The proficient operator moves the lid and the trash at full speed, and the hammer, from its lift on, at 0.7: all at
+# full speed, robot1's take-over timed out in 3 of 8 test episodes (and in 12 of 12 with only its approach above the
+# handle at full speed). Demos last ~550 steps instead of ~600 with every phase at 0.7, leaving a policy ~150 of
+# the 700-step limit to catch up after a retry.
 PROFICIENT = Operator("proficient", hover_height=0.07, speed=1.0, loaded_speed=0.7, place_jitter=LID_DROP_JITTER)
 OPERATORS = (
     PROFICIENT,
