@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -109,19 +111,49 @@ def test_lerobot_train_with_config_path(policy_type, lift_dataset, tmp_path, tin
         if key not in overridden:
             assert saved[key] == value, f"{key}: {config_path.name} says {value!r}, config.json {saved[key]!r}"
     steps = json.loads((checkpoint / "policy_preprocessor.json").read_text())["steps"]
-    graph_step = next(step["config"] for step in steps if step.get("class", "").endswith("GraphObservationProcessorStep"))
+    graph_step = next(
+        step["config"] for step in steps if step.get("class", "").endswith("GraphObservationProcessorStep")
+    )
     assert shipped["standardized_positions"] and len(graph_step["node_mean"]) == 10
     train_config = json.loads((checkpoint / "train_config.json").read_text())
     assert train_config["optimizer"]["type"] == "adamw_fused"
 
 
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _run_process_group(command: list[str], env: dict[str, str], timeout: float) -> tuple[int, str]:
+    """Run `command` in its own process group; on a timeout kill the whole group (the launcher and its
+    ranks) and fail with the tail of what it printed, so a hang says where it hung."""
+    process = subprocess.Popen(
+        command,
+        cwd=REPO_ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        log, _ = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        log, _ = process.communicate()
+        pytest.fail(f"{command[0]} still ran after {timeout:.0f} s; its output ends with:\n{log[-4000:]}")
+    return process.returncode, log
+
+
 def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_flags):
     """`accelerate launch --multi_gpu --num_processes 2` runs 2 gloo DDP processes on a CPU-only machine
-    (`--cpu --num_processes 2` silently runs a single process)."""
+    (`--cpu --num_processes 2` silently runs a single process). The rendezvous port is a free one, not
+    accelerate's default 29500, which another run on the same host may hold."""
     accelerate = Path(sys.executable).with_name("accelerate")
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
     output_dir = tmp_path / "run"
-    result = subprocess.run(
+    returncode, log = _run_process_group(
         [
             str(accelerate),
             "launch",
@@ -130,6 +162,8 @@ def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_fla
             "2",
             "--num_machines",
             "1",
+            "--main_process_port",
+            str(_free_port()),
             "--mixed_precision",
             "no",
             "--dynamo_backend",
@@ -143,13 +177,9 @@ def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_fla
             *TINY_ARGS,
             f"--output_dir={output_dir}",
         ],
-        cwd=REPO_ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
+        env,
+        timeout=400,
     )
-    log = result.stdout + result.stderr
-    assert result.returncode == 0, log[-4000:]
+    assert returncode == 0, log[-4000:]
     assert "Effective batch size: 8 x 2 = 16" in log, log[-4000:]
     _check_checkpoint(output_dir, lift_dataset.root)
