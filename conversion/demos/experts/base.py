@@ -142,6 +142,70 @@ class Waypoint:
     loaded: bool = False
 
 
+@dataclass(frozen=True)
+class Parallel:
+    """Phases in which the arms work independently: ``tracks[i]`` is robot i's own list of phases (Waypoints whose
+    ``targets`` return one ArmTarget, that robot's), each ended by that robot's progress alone, so that one arm's
+    grasp or release never waits for the other's reach. The block ends once every track has ended; an arm whose
+    track has ended holds its last target meanwhile."""
+
+    name: str
+    tracks: tuple[tuple[Waypoint, ...], ...]
+
+
+class _Sequence:
+    """Where a list of phases (Waypoints or Parallel blocks) stands for some robots: the current phase, its age,
+    and when it ends (its robots within ``tolerance`` for ``settle_steps`` steps once it is ``hold_steps`` old, or
+    at ``max_steps``); once every phase has ended, the robots hold the last targets."""
+
+    def __init__(self, phases: list[Waypoint | Parallel], robots: tuple[int, ...]):
+        self.phases, self.robots = phases, robots
+        self.index = self.steps = self.settled = 0
+        self.held: list[tuple[ArmTarget, float]] = []
+        self.tracks: list[_Sequence] = []
+
+    @property
+    def finished(self) -> bool:
+        return self.index >= len(self.phases)
+
+    @property
+    def name(self) -> str:
+        """The current phase's name; in a Parallel block, each track's, joined by '/'."""
+        if self.finished:
+            return "done"
+        if self.tracks:
+            return "/".join(track.name for track in self.tracks)
+        return self.phases[self.index].name
+
+    def step(self, expert: WaypointExpert, obs: dict) -> list[tuple[ArmTarget, float]]:
+        """This step's target and speed for each of the robots; moves on when the current phase ends."""
+        if self.finished:
+            return self.held
+        phase = self.phases[self.index]
+        if isinstance(phase, Parallel):
+            if not self.tracks:
+                self.tracks = [_Sequence(list(track), (robot,)) for robot, track in zip(self.robots, phase.tracks)]
+            commands = [command for track in self.tracks for command in track.step(expert, obs)]
+            ended = all(track.finished for track in self.tracks)
+        else:
+            speed = phase.speed_scale * expert.phase_speed(phase)
+            commands = [(target, speed) for target in phase.targets(obs)]
+            self.steps += 1
+            reached = phase.tolerance is None or all(
+                np.linalg.norm(target.pos - expert.eef_pos(robot)) < phase.tolerance
+                for robot, (target, _) in zip(self.robots, commands)
+            )
+            self.settled = self.settled + 1 if reached else 0
+            settled = self.settled >= phase.settle_steps
+            ended = (settled and self.steps >= phase.hold_steps) or self.steps >= phase.max_steps
+        self.held = [(ArmTarget(t.pos.copy(), t.yaw, t.gripper), expert.operator.speed) for t, _ in commands]
+        if ended:
+            self.index += 1
+            self.steps = self.settled = 0
+            self.tracks = []
+        return commands
+
+
 def _disk_offset(radius: float) -> np.ndarray:
     """A horizontal offset (3,) drawn uniformly within a disk of ``radius`` (m), from ``np.random``."""
     angle, r = np.random.uniform(0.0, 2 * np.pi), radius * np.sqrt(np.random.uniform())
@@ -157,8 +221,9 @@ def yaw_of(rotation: np.ndarray) -> float:
 class WaypointExpert(ABC):
     """A scripted expert: ``reset(obs)`` after ``env.reset()``, then ``policy(obs) -> action`` every step.
 
-    Subclasses give the task's phases in :meth:`plan`; ``finished`` is True once the last phase has ended
-    (the arms then hold their last targets). ``max_steps`` is the episode budget the generator allows.
+    Subclasses give the task's phases in :meth:`plan` (:class:`Waypoint` for all arms at once, :class:`Parallel`
+    for arms working independently); ``finished`` is True once the last phase has ended (the arms then hold their
+    last targets). ``max_steps`` is the episode budget the generator allows.
     Experts may read the sim (object and site poses) beyond ``obs``: they are privileged demonstrators.
     """
 
@@ -167,29 +232,23 @@ class WaypointExpert(ABC):
     def __init__(self, env, operator: Operator):
         self.env = env
         self.operator = operator
-        self._hold_targets: list[ArmTarget] = []
-        self._phases: list[Waypoint] = []
-        self._phase = 0
-        self._phase_steps = 0
-        self._settled_steps = 0
+        self._sequence = _Sequence([], ())
 
     @abstractmethod
-    def plan(self, obs: dict) -> list[Waypoint]:
+    def plan(self, obs: dict) -> list[Waypoint | Parallel]:
         """The task's phases for the episode that ``obs`` starts."""
 
     def reset(self, obs: dict) -> None:
-        self._phases = self.plan(obs)
-        self._phase = 0
-        self._phase_steps = 0
-        self._settled_steps = 0
+        self._sequence = _Sequence(self.plan(obs), tuple(range(len(self.env.robots))))
 
     @property
     def finished(self) -> bool:
-        return self._phase >= len(self._phases)
+        return self._sequence.finished
 
     @property
     def phase_name(self) -> str:
-        return "done" if self.finished else self._phases[self._phase].name
+        """The current phase's name ("done" at the end); in a Parallel block, each arm's, joined by '/'."""
+        return self._sequence.name
 
     # --- robot state ----------------------------------------------------------------------------------------
     def eef_pos(self, robot: int) -> np.ndarray:
@@ -240,24 +299,10 @@ class WaypointExpert(ABC):
 
     def policy(self, obs: dict) -> np.ndarray:
         """Action for the current step (all robots concatenated); advances the phase when its target is reached."""
-        if self.finished:
-            targets, speed = self._hold_targets, self.operator.speed
-        else:
-            phase = self._phases[self._phase]
-            speed = phase.speed_scale * self._phase_speed(phase)
-            targets = phase.targets(obs)
-            self._hold_targets = [ArmTarget(t.pos.copy(), t.yaw, t.gripper) for t in targets]
-            self._phase_steps += 1
-            reached = phase.tolerance is None or all(
-                np.linalg.norm(t.pos - self.eef_pos(i)) < phase.tolerance for i, t in enumerate(targets)
-            )
-            self._settled_steps = self._settled_steps + 1 if reached else 0
-            settled = self._settled_steps >= phase.settle_steps
-            if (settled and self._phase_steps >= phase.hold_steps) or self._phase_steps >= phase.max_steps:
-                self._phase += 1
-                self._phase_steps = self._settled_steps = 0
-        return np.concatenate([self.arm_action(i, t, speed) for i, t in enumerate(targets)])
+        commands = self._sequence.step(self, obs)
+        return np.concatenate([self.arm_action(i, target, speed) for i, (target, speed) in enumerate(commands)])
 
-    def _phase_speed(self, phase: Waypoint) -> float:
+    def phase_speed(self, phase: Waypoint) -> float:
+        """The operator's speed for ``phase`` (before its ``speed_scale``): ``loaded_speed`` in a loaded phase."""
         loaded_speed = self.operator.loaded_speed
         return loaded_speed if phase.loaded and loaded_speed is not None else self.operator.speed

@@ -1,7 +1,9 @@
 """TwoArmTransport expert (two Pandas, 'opposed'): robot0 lifts the start bin's lid off and sets it down
 beside the bin while robot1 moves the trash cube into the trash bin; robot0 then picks the hammer (payload)
 out of the start bin and holds it out over the gap between the tables, robot1 takes it over and drops it
-into the target bin. The two arms move in lock-step phases (a phase ends when both reached their targets).
+into the target bin. Up to the hammer's lift each arm's phases end by its own progress (a grasp never waits for
+the other arm's reach); from the handover on the arms move in lock-step phases (a phase ends when both reached
+their targets).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from conversion.demos.experts.base import (
     GRIPPER_OPEN,
     ArmTarget,
     Operator,
+    Parallel,
     Waypoint,
     WaypointExpert,
 )
@@ -133,61 +136,46 @@ class TransportExpert(WaypointExpert):
 
         up = np.array([0.0, 0.0, 1.0])
         hover = op.hover_height
-        phases = [
-            # lid (robot0) and trash (robot1) in parallel
-            Waypoint("high_lid_trash", lambda o: [
-                ArmTarget(lid_handle() + hover * up, lid_yaw, GRIPPER_OPEN),
-                ArmTarget(np.array([*trash()[:2], CARRY_Z]), trash_yaw, GRIPPER_OPEN),
-            ], tolerance=0.02, max_steps=150),
-            Waypoint("hover_lid_trash", lambda o: [
-                ArmTarget(lid_handle() + hover * up, lid_yaw, GRIPPER_OPEN),
-                ArmTarget(trash() + hover * up, trash_yaw, GRIPPER_OPEN),
-            ], tolerance=0.015, hold_steps=op.pause_steps),
-            Waypoint("grasp_lid_trash", lambda o: [
-                ArmTarget(lid_handle(), lid_yaw, GRIPPER_OPEN),
-                ArmTarget(trash(), trash_yaw, GRIPPER_OPEN),
-            ], tolerance=0.006, max_steps=80),
-            Waypoint("close_lid_trash", lambda o: [
-                ArmTarget(lid_handle(), lid_yaw, GRIPPER_CLOSED),
-                ArmTarget(trash(), trash_yaw, GRIPPER_CLOSED),
-            ], tolerance=None, hold_steps=op.close_steps),
-            Waypoint("lift_lid_trash", lambda o: [
+        lid_and_hammer = (  # robot0
+            Waypoint("high_lid", lambda o: [ArmTarget(lid_handle() + hover * up, lid_yaw, GRIPPER_OPEN)], tolerance=0.02, max_steps=150),
+            Waypoint("hover_lid", lambda o: [ArmTarget(lid_handle() + hover * up, lid_yaw, GRIPPER_OPEN)], tolerance=0.015, hold_steps=op.pause_steps),
+            Waypoint("grasp_lid", lambda o: [ArmTarget(lid_handle(), lid_yaw, GRIPPER_OPEN)], tolerance=0.006, max_steps=80),
+            Waypoint("close_lid", lambda o: [ArmTarget(lid_handle(), lid_yaw, GRIPPER_CLOSED)], tolerance=None, hold_steps=op.close_steps),
+            Waypoint("lift_lid", lambda o: [
                 ArmTarget(np.array([*frozen.setdefault("lid0", lid_handle())[:2], CARRY_Z + 0.05]), lid_yaw, GRIPPER_CLOSED),
-                ArmTarget(np.array([*frozen.setdefault("trash0", trash())[:2], CARRY_Z]), trash_yaw, GRIPPER_CLOSED),
             ], tolerance=0.02),
-            Waypoint("carry_lid_trash", lambda o: [
-                ArmTarget(np.array([*lid_drop[:2], CARRY_Z + 0.05]), lid_yaw, GRIPPER_CLOSED),
-                ArmTarget(np.array([*np.asarray(o["trash_bin_pos"])[:2], CARRY_Z]), trash_yaw, GRIPPER_CLOSED),
-            ], tolerance=0.02, max_steps=150),
-            Waypoint("lower_lid", lambda o: [
-                ArmTarget(lid_drop, lid_yaw, GRIPPER_CLOSED),
-                hold(1, "lower_lid", GRIPPER_OPEN),
-            ], tolerance=0.015, max_steps=80),
-            Waypoint("release_lid", lambda o: [
-                hold(0, "release_lid", GRIPPER_OPEN),
-                hold(1, "release_lid", GRIPPER_OPEN),
-            ], tolerance=None, hold_steps=8),
-            # hammer: robot0 picks it, robot1 gets ready
+            Waypoint("carry_lid", lambda o: [ArmTarget(np.array([*lid_drop[:2], CARRY_Z + 0.05]), lid_yaw, GRIPPER_CLOSED)], tolerance=0.02, max_steps=150),
+            Waypoint("lower_lid", lambda o: [ArmTarget(lid_drop, lid_yaw, GRIPPER_CLOSED)], tolerance=0.015, max_steps=80),
+            Waypoint("release_lid", lambda o: [hold(0, "release_lid", GRIPPER_OPEN)], tolerance=None, hold_steps=8),
             Waypoint("hover_hammer", lambda o: [
                 ArmTarget(np.array([*hammer_point(grip0_along)[:2], CARRY_Z]), hammer_yaw0, GRIPPER_OPEN),
-                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
             ], tolerance=0.015, hold_steps=op.pause_steps, max_steps=150),
-            Waypoint("above_hammer", lambda o: [
-                ArmTarget(hammer_point(grip0_along) + hover * up, hammer_yaw0, GRIPPER_OPEN),
-                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
-            ], tolerance=0.01),
-            Waypoint("grasp_hammer", lambda o: [
-                ArmTarget(hammer_point(grip0_along), hammer_yaw0, GRIPPER_OPEN),
-                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
-            ], tolerance=0.006, max_steps=80),
+            Waypoint("above_hammer", lambda o: [ArmTarget(hammer_point(grip0_along) + hover * up, hammer_yaw0, GRIPPER_OPEN)], tolerance=0.01),
+            Waypoint("grasp_hammer", lambda o: [ArmTarget(hammer_point(grip0_along), hammer_yaw0, GRIPPER_OPEN)], tolerance=0.006, max_steps=80),
             Waypoint("close_hammer", lambda o: [
                 ArmTarget(hammer_point(grip0_along), hammer_yaw0, GRIPPER_CLOSED),
-                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
             ], tolerance=None, hold_steps=op.close_steps + op.pause_steps),
             Waypoint("lift_hammer", lambda o: [
                 ArmTarget(np.array([*frozen.setdefault("hammer0", self.eef_pos(0))[:2], CARRY_Z]), self.eef_yaw(0), GRIPPER_CLOSED),
-                ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN),
             ], tolerance=0.02, loaded=True),
+        )
+        trash_out = (  # robot1
+            Waypoint("high_trash", lambda o: [ArmTarget(np.array([*trash()[:2], CARRY_Z]), trash_yaw, GRIPPER_OPEN)], tolerance=0.02, max_steps=150),
+            Waypoint("hover_trash", lambda o: [ArmTarget(trash() + hover * up, trash_yaw, GRIPPER_OPEN)], tolerance=0.015, hold_steps=op.pause_steps),
+            Waypoint("grasp_trash", lambda o: [ArmTarget(trash(), trash_yaw, GRIPPER_OPEN)], tolerance=0.006, max_steps=80),
+            Waypoint("close_trash", lambda o: [ArmTarget(trash(), trash_yaw, GRIPPER_CLOSED)], tolerance=None, hold_steps=op.close_steps),
+            Waypoint("lift_trash", lambda o: [
+                ArmTarget(np.array([*frozen.setdefault("trash0", trash())[:2], CARRY_Z]), trash_yaw, GRIPPER_CLOSED),
+            ], tolerance=0.02),
+            Waypoint("carry_trash", lambda o: [
+                ArmTarget(np.array([*np.asarray(o["trash_bin_pos"])[:2], CARRY_Z]), trash_yaw, GRIPPER_CLOSED),
+            ], tolerance=0.02, max_steps=150),
+            Waypoint("release_trash", lambda o: [hold(1, "release_trash", GRIPPER_OPEN)], tolerance=None, hold_steps=8),
+            Waypoint("ready", lambda o: [ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN)], tolerance=0.015, max_steps=150),
+        )
+        phases = [
+            # robot0 sets the lid aside and lifts the hammer, robot1 bins the trash and gets ready, each on its own
+            Parallel("lid_hammer_and_trash", (lid_and_hammer, trash_out)),
             # handover over the gap
             Waypoint("present_hammer", lambda o: [
                 handover_target(),

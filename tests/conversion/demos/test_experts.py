@@ -1,5 +1,5 @@
 """Experts: Lift's jittered hover point and its correction on the way down; Square's missed grasp and regrasp; demos
-recorded from a push off the expert's path; Transport's jittered lid drop point and its slower hammer phases."""
+recorded from a push off the expert's path; Transport's jittered lid drop point and its slower hammer phases; arms working independently in a Parallel block."""
 
 from __future__ import annotations
 
@@ -8,7 +8,16 @@ import dataclasses
 import numpy as np
 
 from conversion.demos.experts import operators_for
-from conversion.demos.experts.base import PUSHED_ENTRIES, Push
+from conversion.demos.experts.base import (
+    GRIPPER_CLOSED,
+    GRIPPER_OPEN,
+    PUSHED_ENTRIES,
+    ArmTarget,
+    Parallel,
+    Push,
+    Waypoint,
+    WaypointExpert,
+)
 from conversion.demos.experts.lift import LiftExpert
 from conversion.demos.experts.square import MISS_HEIGHT, MISS_SIDEWAYS, SquareExpert
 from conversion.demos.experts.transport import LID_DROP, LID_DROP_JITTER, TransportExpert
@@ -127,8 +136,8 @@ def test_the_transport_lid_is_set_down_within_its_disk_around_the_drop_point():
 
         def lid_drop(op, seed):
             np.random.seed(seed)
-            phases = {phase.name: phase for phase in TransportExpert(env, op).plan(obs)}
-            carry, lower = (phases[name].targets(obs)[0].pos for name in ("carry_lid_trash", "lower_lid"))
+            phases = {phase.name: phase for phase in _flat(TransportExpert(env, op).plan(obs))}
+            carry, lower = (phases[name].targets(obs)[0].pos for name in ("carry_lid", "lower_lid"))
             np.testing.assert_allclose(carry[:2], lower[:2])  # carried over the point it is lowered to
             return lower
 
@@ -146,33 +155,77 @@ def test_the_transport_lid_is_set_down_within_its_disk_around_the_drop_point():
         env.close()
 
 
+def _flat(phases: list[Waypoint | Parallel]) -> list[Waypoint]:
+    """The Waypoints of a plan, those of Parallel blocks' tracks included."""
+    return [p for phase in phases for p in (_flat([w for t in phase.tracks for w in t]) if isinstance(phase, Parallel) else [phase])]
+
+
+TRANSPORT_LOADED_PHASES = {
+    "lift_hammer", "present_hammer", "above_handover", "take_hammer", "carry_hammer", "lower_hammer",
+}
+
+
 def test_the_transport_hammer_phases_move_at_the_operators_loaded_speed():
     """The proficient operator commands its full speed on the way to the lid and the trash and ``loaded_speed``
-    (times the phase's own scale) once it moves the hammer; an operator without one keeps its speed throughout."""
+    once it moves the hammer; an operator without one keeps its speed throughout."""
     proficient = operators_for("TwoArmTransport", "ph")[0]
     assert proficient.loaded_speed is not None and proficient.loaded_speed < proficient.speed
     env = make_task_env("TwoArmTransport", controller=OSC_POSE)
     try:
         env.reset()
         obs = observe(env)
+        expert = TransportExpert(env, proficient)
+        phases = _flat(expert.plan(obs))
+        assert {phase.name for phase in phases if phase.loaded} == TRANSPORT_LOADED_PHASES
+        for phase in phases:
+            assert expert.phase_speed(phase) == (proficient.loaded_speed if phase.loaded else proficient.speed)
+        unloaded = TransportExpert(env, dataclasses.replace(proficient, loaded_speed=None))
+        assert {unloaded.phase_speed(phase) for phase in phases} == {proficient.speed}
+        expert.reset(obs)
+        first = expert.policy(obs).reshape(2, 7)  # both arms far from the lid and the trash: at full speed
+        np.testing.assert_allclose(np.linalg.norm(first[:, :3], axis=1), proficient.speed)
+    finally:
+        env.close()
 
-        def translation_commands(op, phase_name):
-            """Both arms' translation command norms on the first step of ``phase_name`` (targets far off)."""
-            expert = TransportExpert(env, op)
-            expert.reset(obs)
-            names = [phase.name for phase in expert._phases]
-            expert._phase = names.index(phase_name)
-            action = expert.policy(obs).reshape(2, 7)
-            return np.linalg.norm(action[:, :3], axis=1), expert._phases[names.index(phase_name)]
 
-        norms, phase = translation_commands(proficient, "high_lid_trash")
-        assert not phase.loaded
-        np.testing.assert_allclose(norms, proficient.speed)
-        norms, phase = translation_commands(proficient, "present_hammer")
-        assert phase.loaded
-        np.testing.assert_allclose(norms[0], proficient.loaded_speed * phase.speed_scale)
-        unloaded = dataclasses.replace(proficient, loaded_speed=None)
-        norms, phase = translation_commands(unloaded, "present_hammer")
-        np.testing.assert_allclose(norms[0], unloaded.speed * phase.speed_scale)
+class _TwoTracks(WaypointExpert):
+    """robot0 moves 10 cm up; robot1 closes its gripper for 3 steps where it is; then both open for 2 steps."""
+
+    def plan(self, obs):
+        start = [ArmTarget(self.eef_pos(i), self.eef_yaw(i), GRIPPER_OPEN) for i in range(2)]
+        up = ArmTarget(start[0].pos + [0.0, 0.0, 0.1], start[0].yaw, GRIPPER_OPEN)
+        return [
+            Parallel("apart", (
+                (Waypoint("rise", lambda o: [up], tolerance=0.01, max_steps=100),),
+                (Waypoint("close", lambda o: [ArmTarget(start[1].pos, start[1].yaw, GRIPPER_CLOSED)], tolerance=None, hold_steps=3),),
+            )),
+            Waypoint("open", lambda o: [up, start[1]], tolerance=None, hold_steps=2),
+        ]
+
+
+def test_in_a_parallel_block_each_arm_ends_its_phases_by_its_own_progress():
+    """A track ends by its own arm (robot1's 3-step close while robot0 still rises), holds its last target until
+    every track has ended, and the block then gives way to the next all-arms phase."""
+    env = make_task_env("TwoArmTransport", controller=OSC_POSE)
+    try:
+        env.reset()
+        obs = observe(env)
+        expert = _TwoTracks(env, operators_for("TwoArmTransport", "ph")[0])
+        expert.reset(obs)
+        start_z = expert.eef_pos(0)[2]
+        names, grippers = [], []
+        while not expert.finished and len(names) < 120:
+            action = expert.policy(obs)
+            names.append(expert.phase_name)
+            grippers.append(action[6::7])
+            env.step(action)
+            obs = observe(env)
+        assert names[:2] == ["rise/close"] * 2 and names[2] == "rise/done", names[:4]
+        rise_end = names.index("open")
+        assert 5 < rise_end < 100, rise_end  # robot0 took its own time
+        assert abs(expert.eef_pos(0)[2] - start_z - 0.1) < 0.02
+        np.testing.assert_array_equal(grippers[rise_end - 1], [GRIPPER_OPEN, GRIPPER_CLOSED])  # robot1 held its close
+        np.testing.assert_array_equal(grippers[-1], [GRIPPER_OPEN, GRIPPER_OPEN])
+        assert names[-1] == "done" and names.count("open") == 2
     finally:
         env.close()
