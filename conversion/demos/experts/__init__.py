@@ -9,7 +9,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-from conversion.demos.experts.base import ArmTarget, Operator, Waypoint, WaypointExpert
+from conversion.demos.experts.base import ArmTarget, Operator, Parallel, Waypoint, WaypointExpert
 
 STYLES = ("ph", "mh")
 _TASK_MODULES = {"Lift": "lift", "NutAssemblySquare": "square", "TwoArmTransport": "transport"}
@@ -34,4 +34,4 @@ def operators_for(task: str, style: str) -> tuple[Operator, ...]:
     return (module.PROFICIENT,) if style == "ph" else tuple(module.OPERATORS)
 
 
-__all__ = ["STYLES", "ArmTarget", "Operator", "Waypoint", "WaypointExpert", "expert_class", "operators_for"]
+__all__ = ["STYLES", "ArmTarget", "Operator", "Parallel", "Waypoint", "WaypointExpert", "expert_class", "operators_for"]

@@ -124,8 +124,8 @@ class ArmTarget:
 
 @dataclass(frozen=True)
 class Waypoint:
-    """One phase: ``targets(obs)`` (one :class:`ArmTarget` per robot, recomputed every step, so it follows
-    moving objects) is tracked until every arm is within ``tolerance`` (m) and the phase is at least
+    """One phase: ``targets(obs)`` (one :class:`ArmTarget` per robot, or the track's own robot's one in a
+    :class:`Parallel` block; recomputed every step, so it follows moving objects) is tracked until every arm is within ``tolerance`` (m) and the phase is at least
     ``hold_steps`` old, or until ``max_steps``. ``tolerance=None`` means only ``hold_steps`` ends the phase.
     ``speed_scale`` scales the operator's speed in this phase (e.g. a careful final descent);
     ``settle_steps`` is how many consecutive steps the arms must stay within ``tolerance`` (no overshoot);
@@ -184,12 +184,16 @@ class _Sequence:
         phase = self.phases[self.index]
         if isinstance(phase, Parallel):
             if not self.tracks:
+                if len(phase.tracks) != len(self.robots):
+                    raise ValueError(f"Parallel block {phase.name!r} has {len(phase.tracks)} tracks for {len(self.robots)} robots")
                 self.tracks = [_Sequence(list(track), (robot,)) for robot, track in zip(self.robots, phase.tracks)]
             commands = [command for track in self.tracks for command in track.step(expert, obs)]
             ended = all(track.finished for track in self.tracks)
         else:
             speed = phase.speed_scale * expert.phase_speed(phase)
             commands = [(target, speed) for target in phase.targets(obs)]
+            if len(commands) != len(self.robots):
+                raise ValueError(f"phase {phase.name!r} gave {len(commands)} targets for robots {self.robots}")
             self.steps += 1
             reached = phase.tolerance is None or all(
                 np.linalg.norm(target.pos - expert.eef_pos(robot)) < phase.tolerance

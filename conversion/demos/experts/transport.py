@@ -36,8 +36,8 @@ READY_POSE = np.array([0.0, 0.16, 1.08])  # robot1 waits here for the hammer
 # heights are fixed by the objects and the bins' walls (lift_height, grasp_height, yaw_offset are unused).
 # The proficient operator moves the lid and the trash at full speed, and the hammer, from its lift on, at 0.7: all at
 # full speed, robot1's take-over timed out in 3 of 8 test episodes (and in 12 of 12 with only its approach above the
-# handle at full speed). Demos last ~550 steps instead of ~600 with every phase at 0.7, leaving a policy ~150 of
-# the 700-step limit to catch up after a retry.
+# handle at full speed). With the arms apart up to the hammer's lift, demos last ~510 steps (8 test episodes; ~550
+# in lock-step, ~600 with every phase at 0.7), leaving a policy ~190 of the 700-step limit to catch up after a retry.
 PROFICIENT = Operator("proficient", hover_height=0.07, speed=1.0, loaded_speed=0.7, place_jitter=LID_DROP_JITTER)
 OPERATORS = (
     PROFICIENT,
@@ -75,7 +75,7 @@ class TransportExpert(WaypointExpert):
         return nearest_equivalent(yaw, self.eef_yaw(robot) if reference is None else reference, np.pi)
 
     # --- plan -------------------------------------------------------------------------------------------------
-    def plan(self, obs: dict) -> list[Waypoint]:
+    def plan(self, obs: dict) -> list[Waypoint | Parallel]:
         op = self.operator
         frozen: dict = {}
         natural = [self.eef_yaw(0), self.eef_yaw(1)]

@@ -184,8 +184,20 @@ def test_the_transport_hammer_phases_move_at_the_operators_loaded_speed():
         expert.reset(obs)
         first = expert.policy(obs).reshape(2, 7)  # both arms far from the lid and the trash: at full speed
         np.testing.assert_allclose(np.linalg.norm(first[:, :3], axis=1), proficient.speed)
+        presenting = _PresentingOnly(env, proficient)
+        presenting.reset(obs)
+        present = presenting.policy(obs).reshape(2, 7)  # robot0 ~0.4 m from the handover point: at its loaded speed
+        scale = next(phase.speed_scale for phase in phases if phase.name == "present_hammer")
+        np.testing.assert_allclose(np.linalg.norm(present[0, :3]), proficient.loaded_speed * scale)
     finally:
         env.close()
+
+
+class _PresentingOnly(TransportExpert):
+    """The Transport plan reduced to its ``present_hammer`` phase."""
+
+    def plan(self, obs):
+        return [phase for phase in super().plan(obs) if phase.name == "present_hammer"]
 
 
 class _TwoTracks(WaypointExpert):
@@ -224,7 +236,7 @@ def test_in_a_parallel_block_each_arm_ends_its_phases_by_its_own_progress():
         rise_end = names.index("open")
         assert 5 < rise_end < 100, rise_end  # robot0 took its own time
         assert abs(expert.eef_pos(0)[2] - start_z - 0.1) < 0.02
-        np.testing.assert_array_equal(grippers[rise_end - 1], [GRIPPER_OPEN, GRIPPER_CLOSED])  # robot1 held its close
+        np.testing.assert_array_equal(grippers[: rise_end + 1], [[GRIPPER_OPEN, GRIPPER_CLOSED]] * (rise_end + 1))
         np.testing.assert_array_equal(grippers[-1], [GRIPPER_OPEN, GRIPPER_OPEN])
         assert names[-1] == "done" and names.count("open") == 2
     finally:
