@@ -185,7 +185,9 @@ class _Sequence:
         if isinstance(phase, Parallel):
             if not self.tracks:
                 if len(phase.tracks) != len(self.robots):
-                    raise ValueError(f"Parallel block {phase.name!r} has {len(phase.tracks)} tracks for {len(self.robots)} robots")
+                    raise ValueError(
+                        f"Parallel block {phase.name!r} has {len(phase.tracks)} tracks for {len(self.robots)} robots"
+                    )
                 self.tracks = [_Sequence(list(track), (robot,)) for robot, track in zip(self.robots, phase.tracks)]
             commands = [command for track in self.tracks for command in track.step(expert, obs)]
             ended = all(track.finished for track in self.tracks)

@@ -157,11 +157,20 @@ def test_the_transport_lid_is_set_down_within_its_disk_around_the_drop_point():
 
 def _flat(phases: list[Waypoint | Parallel]) -> list[Waypoint]:
     """The Waypoints of a plan, those of Parallel blocks' tracks included."""
-    return [p for phase in phases for p in (_flat([w for t in phase.tracks for w in t]) if isinstance(phase, Parallel) else [phase])]
+    return [
+        p
+        for phase in phases
+        for p in (_flat([w for t in phase.tracks for w in t]) if isinstance(phase, Parallel) else [phase])
+    ]
 
 
 TRANSPORT_LOADED_PHASES = {
-    "lift_hammer", "present_hammer", "above_handover", "take_hammer", "carry_hammer", "lower_hammer",
+    "lift_hammer",
+    "present_hammer",
+    "above_handover",
+    "take_hammer",
+    "carry_hammer",
+    "lower_hammer",
 }
 
 
@@ -207,10 +216,20 @@ class _TwoTracks(WaypointExpert):
         start = [ArmTarget(self.eef_pos(i), self.eef_yaw(i), GRIPPER_OPEN) for i in range(2)]
         up = ArmTarget(start[0].pos + [0.0, 0.0, 0.1], start[0].yaw, GRIPPER_OPEN)
         return [
-            Parallel("apart", (
-                (Waypoint("rise", lambda o: [up], tolerance=0.01, max_steps=100),),
-                (Waypoint("close", lambda o: [ArmTarget(start[1].pos, start[1].yaw, GRIPPER_CLOSED)], tolerance=None, hold_steps=3),),
-            )),
+            Parallel(
+                "apart",
+                (
+                    (Waypoint("rise", lambda o: [up], tolerance=0.01, max_steps=100),),
+                    (
+                        Waypoint(
+                            "close",
+                            lambda o: [ArmTarget(start[1].pos, start[1].yaw, GRIPPER_CLOSED)],
+                            tolerance=None,
+                            hold_steps=3,
+                        ),
+                    ),
+                ),
+            ),
             Waypoint("open", lambda o: [up, start[1]], tolerance=None, hold_steps=2),
         ]
 
