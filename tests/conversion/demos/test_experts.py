@@ -1,5 +1,6 @@
 """Experts: Lift's jittered hover point and its correction on the way down; Square's missed grasp and regrasp; demos
-recorded from a push off the expert's path; Transport's jittered lid drop point and its slower hammer phases; arms working independently in a Parallel block."""
+recorded from a push off the expert's path; Transport's jittered lid drop point and its slower hammer phases; arms
+working independently in a Parallel block."""
 
 from __future__ import annotations
 
@@ -157,11 +158,13 @@ def test_the_transport_lid_is_set_down_within_its_disk_around_the_drop_point():
 
 def _flat(phases: list[Waypoint | Parallel]) -> list[Waypoint]:
     """The Waypoints of a plan, those of Parallel blocks' tracks included."""
-    return [
-        p
-        for phase in phases
-        for p in (_flat([w for t in phase.tracks for w in t]) if isinstance(phase, Parallel) else [phase])
-    ]
+    waypoints = []
+    for phase in phases:
+        if isinstance(phase, Parallel):
+            waypoints += _flat([waypoint for track in phase.tracks for waypoint in track])
+        else:
+            waypoints.append(phase)
+    return waypoints
 
 
 TRANSPORT_LOADED_PHASES = {
