@@ -127,7 +127,8 @@ class Waypoint:
     """One phase: ``targets(obs)`` (one :class:`ArmTarget` per robot, or the track's own robot's one in a
     :class:`Parallel` block; recomputed every step, so it follows moving objects) is tracked until every arm is
     within ``tolerance`` (m) and the phase is at least ``hold_steps`` old, or until ``max_steps``.
-    ``tolerance=None`` means only ``hold_steps`` ends the phase. ``speed_scale`` scales the operator's speed in this phase (e.g. a careful final descent);
+    ``tolerance=None`` means only ``hold_steps`` ends the phase. ``speed_scale`` scales the operator's speed in
+    this phase (e.g. a careful final descent);
     ``settle_steps`` is how many consecutive steps the arms must stay within ``tolerance`` (no overshoot);
     ``loaded`` marks a phase that moves a swinging load, driven at the operator's ``loaded_speed``.
     """
