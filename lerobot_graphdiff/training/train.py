@@ -1,4 +1,4 @@
-"""``lerobot-train`` with the training items held in memory, and two fixes (``graphdiff-train``,
+"""``lerobot-train`` with the training items held in memory, and three fixes (``graphdiff-train``,
 :func:`use_cached_items`).
 
 Same arguments, config files, checkpoints and logging as ``lerobot-train``: it *is* LeRobot's train loop, with
@@ -7,19 +7,24 @@ the dataset factory wrapped so that datasets without cameras are served from
 57-79 samples/s on 2 CPU cores, where LeRobotDataset's window construction is the bottleneck). Datasets with
 cameras are passed through unchanged.
 
-Two departures. A graph policy fine-tuned from a checkpoint (``--policy.path`` with a dataset) keeps the
+Three departures. A graph policy fine-tuned from a checkpoint (``--policy.path`` with a dataset) keeps the
 checkpoint's normalisation statistics: lerobot-train rebuilds the pretrained pipeline with the dataset's raw ones,
 without the graph processors' floor, under which a node feature that hardly varies in the demos is scaled by its
 near-zero range (docs/results.md measured NaN commands from it). And, for exact resumes: LeRobot restores the
 random state of a checkpoint before it builds the data iterator, whose base seed then takes one draw from torch's
 global generator that the uninterrupted run took at step 0. The resumed run's diffusion noise and timesteps were
 one draw off (different losses from step 4 on). Here the first data iterator of a resumed run leaves the restored
-stream as it found it.
+stream as it found it. And a run of several CPU processes (gloo) ends its processes once training is over and every
+process has passed the last barrier, without the teardown in which torch 2.11's gloo process group can deadlock
+(:func:`_exit_gloo_ranks_without_teardown`).
 """
 
 from __future__ import annotations
 
 import functools
+import logging
+import os
+import sys
 
 
 def _cached_factory(make_train_eval_datasets):
@@ -94,8 +99,45 @@ def use_cached_items(lerobot_train) -> None:
     """Patch LeRobot's train script module ``lerobot_train`` (``lerobot.scripts.lerobot_train``) in place: its
     dataset factory serves datasets without cameras from memory, a resumed run keeps the restored random stream
     (see the module docstring), and a graph policy fine-tuned from ``--policy.path`` keeps its checkpoint's
-    normalisation statistics (:func:`_keep_checkpoint_stats_on_fine_tune`). Its ``main()`` is then
-    ``graphdiff-train``."""
+    normalisation statistics (:func:`_keep_checkpoint_stats_on_fine_tune`), and a gloo run's processes end without
+    the gloo teardown (:func:`_exit_gloo_ranks_without_teardown`). Its ``main()`` is then ``graphdiff-train``."""
     lerobot_train.make_train_eval_datasets = _cached_factory(lerobot_train.make_train_eval_datasets)
     _keep_random_stream_on_resume(lerobot_train)
     _keep_checkpoint_stats_on_fine_tune(lerobot_train)
+    _exit_gloo_ranks_without_teardown()
+
+
+GLOO_EXIT_MESSAGE = "gloo run over: every rank passed the last barrier; ending the process without the gloo teardown"
+
+
+def _exit_gloo_ranks_without_teardown() -> None:
+    """``Accelerator.end_training`` of a gloo run (several CPU processes) finishes the trackers and ends the process.
+
+    lerobot-train's last statement is ``end_training()``, which destroys the process group; the DDP model's reducer
+    still holds the gloo group, whose destructor then runs when ``train()`` returns. There, now and then, a rank
+    never returns: ``py-spy dump --native`` of a hung rank showed its main thread in ``pthread_mutex_lock`` inside
+    ``~ProcessGroupGloo`` under ``~Reducer`` (torch 2.11; 2 of ~6 runs in one session, once in CI, 0 of 14 in
+    another). The destructor locks the group's work mutex while holding the GIL; a gloo worker thread still
+    releasing the last barrier's work (whose tensors need the GIL) would hold that mutex: our reading, not seen.
+    Every rank has passed ``wait_for_everyone()`` and every checkpoint is on disk by then, so ending the process
+    there loses nothing and no gloo destructor runs. NCCL runs keep accelerate's behaviour.
+    """
+    from accelerate import Accelerator
+
+    end_training = Accelerator.end_training
+
+    @functools.wraps(end_training)
+    def end_training_or_exit(self):
+        import torch.distributed as dist
+
+        if self.num_processes == 1 or not dist.is_initialized() or dist.get_backend() != "gloo":
+            return end_training(self)
+        for tracker in self.trackers:
+            tracker.finish()
+        logging.info(GLOO_EXIT_MESSAGE)
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+
+    Accelerator.end_training = end_training_or_exit

@@ -17,6 +17,7 @@ from lerobot.datasets import LeRobotDataset
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
 from lerobot_graphdiff.graph.features import OBS_NODE_FEATURES, OBS_NODE_POSITIONS, read_topology
+from lerobot_graphdiff.training.train import GLOO_EXIT_MESSAGE
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 POLICIES = ("graphddpm", "argg")
@@ -147,9 +148,10 @@ def _run_process_group(command: list[str], env: dict[str, str], timeout: float) 
 
 
 def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_flags):
-    """`accelerate launch --multi_gpu --num_processes 2` runs 2 gloo DDP processes on a CPU-only machine
-    (`--cpu --num_processes 2` silently runs a single process). The rendezvous port is a free one, not
-    accelerate's default 29500, which another run on the same host may hold."""
+    """`accelerate launch --multi_gpu --num_processes 2` runs 2 gloo DDP processes of graphdiff-train on a CPU-only
+    machine (`--cpu --num_processes 2` silently runs a single process). The rendezvous port is a free one, not
+    accelerate's default 29500, which another run on the same host may hold. Through plain `lerobot_train` a run
+    now and then never leaves torch's gloo teardown after the last checkpoint (lerobot_graphdiff/training/train.py)."""
     accelerate = Path(sys.executable).with_name("accelerate")
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
     output_dir = tmp_path / "run"
@@ -169,7 +171,7 @@ def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_fla
             "--dynamo_backend",
             "no",
             "-m",
-            "lerobot.scripts.lerobot_train",
+            "lerobot_graphdiff.scripts.graphdiff_train",
             "--policy.type=graphddpm",
             f"--dataset.repo_id={lift_dataset.repo_id}",
             f"--dataset.root={lift_dataset.root}",
@@ -182,4 +184,6 @@ def test_accelerate_two_cpu_processes(lift_dataset, tmp_path, tiny_graphddpm_fla
     )
     assert returncode == 0, log[-4000:]
     assert "Effective batch size: 8 x 2 = 16" in log, log[-4000:]
+    assert "End of training" in log and GLOO_EXIT_MESSAGE in log, log[-4000:]
     _check_checkpoint(output_dir, lift_dataset.root)
+    assert (output_dir / "checkpoints" / "last").resolve().name == "000006"

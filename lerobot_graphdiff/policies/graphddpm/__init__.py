@@ -14,7 +14,10 @@ Several processes (gloo DDP on CPU, NCCL on GPUs) go through accelerate; on a CP
 ``--multi_gpu`` (``--cpu --num_processes 2`` silently starts a single process)::
 
     accelerate launch --multi_gpu --num_processes 2 --num_machines 1 --mixed_precision no \\
-        --dynamo_backend no -m lerobot.scripts.lerobot_train --policy.type=graphddpm ...
+        --dynamo_backend no -m lerobot_graphdiff.scripts.graphdiff_train --policy.type=graphddpm ...
+
+(``graphdiff_train``, not ``lerobot.scripts.lerobot_train``: now and then a gloo run of the latter never leaves
+torch's teardown after training, docs/commands.md).
 
 ``--policy.use_amp=true`` trains under bfloat16 autocast (faster on CPUs with AMX, measured on ARGG: docs/performance.md).
 """
