@@ -111,7 +111,8 @@ GLOO_EXIT_MESSAGE = "gloo run over: every rank passed the last barrier; ending t
 
 
 def _exit_gloo_ranks_without_teardown() -> None:
-    """``Accelerator.end_training`` of a gloo run (several CPU processes) finishes the trackers and ends the process.
+    """``Accelerator.end_training`` of a gloo run (several CPU processes) ends the process once accelerate's own
+    ``end_training`` has returned.
 
     lerobot-train's last statement is ``end_training()``, which destroys the process group; the DDP model's reducer
     still holds the gloo group, whose destructor then runs when ``train()`` returns. There, now and then, a rank
@@ -120,7 +121,7 @@ def _exit_gloo_ranks_without_teardown() -> None:
     another). The destructor locks the group's work mutex while holding the GIL; a gloo worker thread still
     releasing the last barrier's work (whose tensors need the GIL) would hold that mutex: our reading, not seen.
     Every rank has passed ``wait_for_everyone()`` and every checkpoint is on disk by then, so ending the process
-    there loses nothing and no gloo destructor runs. NCCL runs keep accelerate's behaviour.
+    there loses nothing, and no gloo destructor runs (the reducer still holds the destroyed group). NCCL runs keep accelerate's behaviour.
     """
     from accelerate import Accelerator
 
@@ -130,10 +131,10 @@ def _exit_gloo_ranks_without_teardown() -> None:
     def end_training_or_exit(self):
         import torch.distributed as dist
 
-        if self.num_processes == 1 or not dist.is_initialized() or dist.get_backend() != "gloo":
-            return end_training(self)
-        for tracker in self.trackers:
-            tracker.finish()
+        gloo_run = self.num_processes > 1 and dist.is_initialized() and dist.get_backend() == "gloo"
+        end_training(self)
+        if not gloo_run:
+            return
         logging.info(GLOO_EXIT_MESSAGE)
         logging.shutdown()
         sys.stdout.flush()
