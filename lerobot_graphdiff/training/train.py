@@ -121,7 +121,8 @@ def _exit_gloo_ranks_without_teardown() -> None:
     another). The destructor locks the group's work mutex while holding the GIL; a gloo worker thread still
     releasing the last barrier's work (whose tensors need the GIL) would hold that mutex: our reading, not seen.
     Every rank has passed ``wait_for_everyone()`` and every checkpoint is on disk by then, so ending the process
-    there loses nothing, and no gloo destructor runs (the reducer still holds the destroyed group). NCCL runs keep accelerate's behaviour.
+    there loses nothing, and no gloo destructor runs (the reducer still holds the destroyed group). NCCL runs keep
+    accelerate's behaviour.
     """
     from accelerate import Accelerator
 
