@@ -55,9 +55,6 @@ class GraphPolicyConfig(PreTrainedConfig):
         noise_scheduler_type: "DDPM" or "DDIM" (diffusers). num_train_timesteps: K.
         num_inference_steps: reverse steps at inference (None: K).
         beta_schedule / beta_start / beta_end, prediction_type, clip_sample / clip_sample_range: as diffusers.
-        gripper_hysteresis: with h > 0, ``select_action`` holds each gripper command at closed / open until the
-            generated command crosses to the other side by more than h (normalised units), and sends +-1
-            (:class:`~lerobot_graphdiff.policies.gripper_latch.GripperLatch`); 0 sends the generated command.
         use_ema, ema_decay: exponential moving average of the weights (updated in ``update()``, used in eval mode).
         min_normalization_range: smallest (max - min) range used to min-max normalise a node feature or action
             entry; near-constant entries (e.g. unused rotation components) would otherwise amplify noise.
@@ -100,7 +97,6 @@ class GraphPolicyConfig(PreTrainedConfig):
     clip_sample: bool = True
     clip_sample_range: float = 1.0
     inpaint_last_action: bool = False
-    gripper_hysteresis: float = 0.0
 
     use_ema: bool = True
     ema_decay: float = 0.995
@@ -162,8 +158,6 @@ class GraphPolicyConfig(PreTrainedConfig):
             raise ValueError(f"ema_decay must be in (0, 1), got {self.ema_decay}")
         if self.min_normalization_range <= 0:
             raise ValueError(f"min_normalization_range must be > 0, got {self.min_normalization_range}")
-        if not 0.0 <= self.gripper_hysteresis < 1.0:
-            raise ValueError(f"gripper_hysteresis must be in [0, 1) (0: off), got {self.gripper_hysteresis}")
         self.validate_own_fields()
         if self.graph_topology is not None:
             self.validate_topology()

@@ -19,10 +19,8 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_graphdiff.graph.features import ACTION_IS_PAD, OBS_NODE_FEATURES, read_topology
-from lerobot_graphdiff.graph.spec import ACTION_DIM_PER_ROBOT
 from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
 from lerobot_graphdiff.policies.graph_model import make_noise_scheduler
-from lerobot_graphdiff.policies.gripper_latch import GripperLatch, gripper_entries
 
 
 def ensure_topology(config: GraphPolicyConfig, dataset_meta=None) -> None:
@@ -73,10 +71,6 @@ class GraphPolicy(PreTrainedPolicy):
         self.register_buffer("ema_steps", torch.zeros((), dtype=torch.long))
         self.noise_scheduler = make_noise_scheduler(config)
         self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
-        self.gripper_latch = None
-        if config.gripper_hysteresis > 0:
-            num_robots = config.action_feature.shape[0] // ACTION_DIM_PER_ROBOT
-            self.gripper_latch = GripperLatch(gripper_entries(num_robots), config.gripper_hysteresis)
         self.reset()
 
     @abc.abstractmethod
@@ -110,8 +104,6 @@ class GraphPolicy(PreTrainedPolicy):
         self._queues = {key: deque(maxlen=self.config.n_obs_steps) for key in self.model.encoder.observation_keys}
         self._queues[ACTION] = deque(maxlen=self.config.n_action_steps)
         self._executed = deque(maxlen=max(self.config.n_obs_steps - 1, 1))
-        if self.gripper_latch is not None:
-            self.gripper_latch.reset()
 
     @torch.no_grad()
     def update(self):
@@ -150,16 +142,13 @@ class GraphPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
         """One (B, A) normalised action for the current observation ``batch`` (B, ...); the policy keeps the
-        observation history and generates a new chunk every ``n_action_steps`` calls (gripper entries latched with
-        ``gripper_hysteresis``)."""
+        observation history and generates a new chunk every ``n_action_steps`` calls."""
         self._queues = populate_queues(self._queues, {k: batch[k] for k in self.model.encoder.observation_keys})
         if len(self._queues[ACTION]) == 0:
             observation = {k: torch.stack(list(self._queues[k]), dim=1) for k in self.model.encoder.observation_keys}
             known_actions, known = self._executed_window(observation[OBS_NODE_FEATURES])
             self._queues[ACTION].extend(self._chunk(observation, noise, known_actions, known).transpose(0, 1))
         action = self._queues[ACTION].popleft()
-        if self.gripper_latch is not None:
-            action = self.gripper_latch(action)
         self._executed.append(action)
         return action
 
