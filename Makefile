@@ -29,7 +29,7 @@ ffmpeg-libs:
 		$$sudo apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$sudo apt-get install -y -qq --no-install-recommends ffmpeg >/dev/null; \
 	else echo "note: FFmpeg's shared libraries are missing and apt-get cannot install them here: LeRobot commands print torchcodec's traceback (harmless, see docs/install.md)"; fi
 
-# ARGG: the recipe that solves Lift within 30 minutes on 2 cores (GraphDDPM: graphdiff-main --policy graphddpm, ~43 min)
+# ARGG: the recipe that solves Lift within 30 minutes on 2 cores (GraphDDPM: graphdiff-main --policy graphddpm, ~30 min)
 main: setup
 	$(VENV)/bin/graphdiff-main --policy argg --output-dir outputs/main
 
