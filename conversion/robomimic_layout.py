@@ -42,6 +42,15 @@ ATTR_EP_META = "ep_meta"
 # commands at the first state (lerobot_graphdiff.sim.grippers: robosuite keeps them outside the sim state).
 EP_META_PUSHED_AT = "pushed_at"
 EP_META_GRIPPER_COMMANDS = "gripper_commands"
+# The step of a policy's episode at which the expert took over (conversion.demos.takeover): also mid-episode.
+EP_META_TAKEN_OVER_AT = "taken_over_at"
+
+
+def starts_mid_episode(ep_meta: dict) -> bool:
+    """Whether a demo's first state is mid-episode (a push's or a takeover's), not a reset an episode can start at."""
+    return EP_META_PUSHED_AT in ep_meta or EP_META_TAKEN_OVER_AT in ep_meta
+
+
 # The keys of the env_args dict.
 ENV_NAME = "env_name"
 ENV_VERSION = "env_version"

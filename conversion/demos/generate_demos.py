@@ -44,6 +44,7 @@ class GenerationReport:
     seconds: float
     operators: dict[str, int] = field(default_factory=dict)
     pushed: int = 0  # demos recorded from a push on (Operator.push_rate)
+    copied: int = 0  # demos copied from another file before these (takeover demos' base)
 
     @property
     def success_rate(self) -> float:
@@ -56,15 +57,17 @@ class GenerationReport:
     def summary(self) -> str:
         operators = ", ".join(f"{name} {count}" for name, count in self.operators.items())
         pushed = f"\npushed: {self.pushed} demos start where a push left the arm" if self.pushed else ""
+        copied = f"\ncopied first: {self.copied} demos of the base file" if self.copied else ""
         return (
             f"{self.num_demos} {self.task} demos ({self.style}, {self.total_steps} steps) -> {self.output}\n"
             f"expert success rate: {self.num_demos}/{self.attempts} = {100 * self.success_rate:.1f}%\n"
             f"speed: {self.demos_per_second:.2f} demos/s ({self.seconds:.1f} s)\n"
-            f"operators: {operators}{pushed}"
+            f"operators: {operators}{pushed}{copied}"
         )
 
 
-def _episode_seed(seed: int, attempt: int) -> int:
+def attempt_seed(seed: int, attempt: int) -> int:
+    """The seed of attempt ``attempt`` of a generation seeded ``seed`` (robosuite's placements come from np.random)."""
     return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
 
 
@@ -93,6 +96,15 @@ def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: f
     demo.ep_meta = dict(env.get_ep_meta()) if hasattr(env, "get_ep_meta") else {}
     expert.reset(obs)
     push = Push.draw(expert.operator, num_robots, rng)
+    return record_expert(env, expert, obs, demo, rng, noise, max_steps, push)
+
+
+def record_expert(
+    env, expert, obs: dict, demo: DemoRecord, rng: np.random.Generator, noise: float, max_steps: int, push=None
+) -> tuple[DemoRecord, bool]:
+    """Let ``expert`` (planned for the env's current state ``obs``) drive for up to ``max_steps`` steps, appending
+    each step to ``demo``; returns (demo, success). ``noise`` and ``push`` as in :func:`run_episode`."""
+    num_robots = len(env.robots)
     gripper = np.full(num_robots, GRIPPER_OPEN)
     current = robomimic_obs(obs, num_robots)
     successes_in_a_row = 0
@@ -146,7 +158,7 @@ class _AttemptRunner:
     def __call__(self, attempt: int) -> DemoRecord | None:
         """The demo of ``attempt`` if the expert succeeded, else None."""
         operator = self.operators[attempt % len(self.operators)]
-        np.random.seed(_episode_seed(self.seed, attempt))  # robosuite samples placements from np.random
+        np.random.seed(attempt_seed(self.seed, attempt))  # robosuite samples placements from np.random
         rng = np.random.default_rng([self.seed, attempt, 1])
         expert = self.expert_cls(self.env, operator)
         demo, success = run_episode(self.env, expert, self.num_robots, rng, self.noise, self.expert_cls.max_steps)
@@ -193,33 +205,67 @@ def generate_demos(
     operators_for(task, style)  # an unknown task or style fails here, before any process starts
     max_attempts = max_attempts if max_attempts is not None else 3 * num_demos + 10
     env_args = make_env_args(task, robosuite.__version__, base_env_kwargs(task, OSC_POSE))
-    used = Counter()
-    attempts = total_steps = pushed = 0
-    start = time.perf_counter()
     runner = functools.partial(_AttemptRunner, task, style, seed, noise, push_rate)
-    outcomes = ordered_map(runner, range(max_attempts), workers)
+    hint = f"{task} expert ({style}) succeeded in only {{kept}} of {{attempts}} attempts (wanted {num_demos}); "
+    hint += f"raise --max-attempts or lower --noise (now {noise})"
+    run = write_attempts(
+        runner, output, env_args, num_demos, max_attempts, workers, f"{task} demos ({style})", hint, progress
+    )
+    used = Counter(meta["operator"] for meta in run.ep_metas)
+    pushed = sum(EP_META_PUSHED_AT in meta for meta in run.ep_metas)
+    return GenerationReport(
+        task, style, Path(output), num_demos, run.attempts, run.total_steps, run.seconds, dict(used), pushed
+    )
+
+
+@dataclass(frozen=True)
+class AttemptsRun:
+    """What :func:`write_attempts` wrote: attempts made, steps and ``ep_meta`` of the demos kept, demos copied."""
+
+    attempts: int
+    total_steps: int
+    ep_metas: list[dict]
+    copied: int
+    seconds: float
+
+
+def write_attempts(
+    make_runner,
+    output: str | Path,
+    env_args: dict,
+    num_demos: int,
+    max_attempts: int,
+    workers: int,
+    desc: str,
+    give_up: str,
+    progress: bool = True,
+    base: str | Path | None = None,
+) -> AttemptsRun:
+    """Write the demos of attempts 0, 1, ... (``make_runner()(k)``: a DemoRecord, or None for a failure, see
+    :func:`~conversion.parallel.ordered_map`) to ``output`` until ``num_demos`` are kept, after the demos of ``base``
+    (copied with their masks). After ``max_attempts`` raises RuntimeError(``give_up`` formatted with ``kept`` and
+    ``attempts``), writing nothing."""
+    attempts = total_steps = 0
+    ep_metas = []
+    start = time.perf_counter()
+    outcomes = ordered_map(make_runner, range(max_attempts), workers)
     try:
         with (
             RobomimicWriter(output, env_args) as writer,
-            tqdm(total=num_demos, desc=f"{task} demos ({style})", unit="demo", disable=not progress) as bar,
+            tqdm(total=num_demos, desc=desc, unit="demo", disable=not progress) as bar,
         ):
+            copied = writer.copy_demos_from(base) if base is not None else 0
             while writer.num_demos < num_demos:
                 if attempts >= max_attempts:
-                    raise RuntimeError(
-                        f"{task} expert ({style}) succeeded in only {writer.num_demos} of {attempts} attempts "
-                        f"(wanted {num_demos}); raise --max-attempts or lower --noise (now {noise})"
-                    )
+                    raise RuntimeError(give_up.format(kept=writer.num_demos, attempts=attempts))
                 demo = next(outcomes)
                 attempts += 1
                 if demo is not None:
                     writer.add_demo(demo)
-                    used[demo.ep_meta["operator"]] += 1
+                    ep_metas.append(demo.ep_meta)
                     total_steps += len(demo)
-                    pushed += EP_META_PUSHED_AT in demo.ep_meta
                     bar.update(1)
                 bar.set_postfix(success=f"{writer.num_demos}/{attempts}")
     finally:
         outcomes.close()
-    return GenerationReport(
-        task, style, Path(output), num_demos, attempts, total_steps, time.perf_counter() - start, dict(used), pushed
-    )
+    return AttemptsRun(attempts, total_steps, ep_metas, copied, time.perf_counter() - start)

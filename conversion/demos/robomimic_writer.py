@@ -101,7 +101,8 @@ class RobomimicWriter:
         self.env_args = env_args
         self._tmp_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
         self._h5: h5py.File | None = None
-        self._demo_keys: list[str] = []
+        self._demo_keys: list[str] = []  # the demos added here, split 90/10 at the end
+        self._copied_masks: dict[str, list[str]] = {TRAIN_MASK: [], VALID_MASK: []}  # copied demos keep theirs
         self._total = 0
 
     def __enter__(self) -> RobomimicWriter:
@@ -123,13 +124,39 @@ class RobomimicWriter:
 
     @property
     def num_demos(self) -> int:
+        """The demos added with :meth:`add_demo` (copied ones not counted)."""
         return len(self._demo_keys)
+
+    def _next_key(self) -> str:
+        return f"{DEMO_PREFIX}{len(self._h5[DATA_GROUP])}"
+
+    def copy_demos_from(self, path: str | Path) -> int:
+        """Copy every demo of the robomimic file ``path`` as it is (renumbered after those already written), each
+        in the mask it has there (robomimic's ``mask/train`` / ``mask/valid``); returns how many. The file must
+        have been recorded in the same env (``env_args``), and every demo must be in one of the two masks."""
+        with h5py.File(path, "r") as source:
+            source_args = json.loads(source[DATA_GROUP].attrs[ATTR_ENV_ARGS])
+            if source_args != json.loads(json.dumps(self.env_args)):  # as stored: tuples become lists
+                raise ValueError(f"{path}: recorded with other env_args than {self.path}: {source_args}")
+            masks = {name: {key.decode() for key in source[MASK_GROUP][name][()]} for name in self._copied_masks}
+            names = sorted(source[DATA_GROUP], key=lambda name: int(name.removeprefix(DEMO_PREFIX)))
+            for name in names:
+                mask = next((m for m, keys in masks.items() if name in keys), None)
+                if mask is None:
+                    raise ValueError(
+                        f"{path}: {DATA_GROUP}/{name} is in neither {MASK_GROUP}/{TRAIN_MASK} nor /{VALID_MASK}"
+                    )
+                key = self._next_key()
+                source.copy(source[DATA_GROUP][name], self._h5[DATA_GROUP], name=key)
+                self._copied_masks[mask].append(key)
+                self._total += int(source[DATA_GROUP][name].attrs[ATTR_NUM_SAMPLES])
+        return len(names)
 
     def add_demo(self, demo: DemoRecord) -> str:
         """Append one demo as ``data/demo_<i>``; returns its key."""
         if len(demo) == 0:
             raise ValueError(f"{self.path}: refusing to write an empty demo")
-        key = f"{DEMO_PREFIX}{len(self._demo_keys)}"
+        key = self._next_key()
         group = self._h5[DATA_GROUP].create_group(key)
         steps = len(demo)
         group.attrs[ATTR_NUM_SAMPLES] = steps
@@ -155,5 +182,5 @@ class RobomimicWriter:
         data.attrs[ATTR_ENV_ARGS] = json.dumps(self.env_args)
         train, valid = split_train_valid(self._demo_keys)
         masks = self._h5.create_group(MASK_GROUP)
-        masks.create_dataset(TRAIN_MASK, data=np.array(train, dtype="S"))
-        masks.create_dataset(VALID_MASK, data=np.array(valid, dtype="S"))
+        masks.create_dataset(TRAIN_MASK, data=np.array(self._copied_masks[TRAIN_MASK] + train, dtype="S"))
+        masks.create_dataset(VALID_MASK, data=np.array(self._copied_masks[VALID_MASK] + valid, dtype="S"))

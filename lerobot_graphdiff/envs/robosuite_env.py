@@ -100,9 +100,9 @@ def _unstable_warning_count(sim) -> int:
 
 
 def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[tuple[np.ndarray, str]]:
-    """(first state, model XML) of every demo of a robomimic file of ``task`` not recorded from a push (in its demo
-    order), read once."""
-    from conversion.robomimic_layout import EP_META_PUSHED_AT
+    """(first state, model XML) of every demo of a robomimic file of ``task`` that starts at a reset (not from a
+    push or a takeover, in its demo order), read once."""
+    from conversion.robomimic_layout import starts_mid_episode
     from conversion.to_lerobot.robomimic_reader import RobomimicFile
 
     with RobomimicFile(path) as source:
@@ -112,16 +112,18 @@ def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[t
         if not names:
             raise ValueError(f"{path}: no demos to start episodes from (filter {filter_key!r})")
         demos = [source.read_demo(name) for name in names]
-    # A demo recorded from a push on (graphdiff-demos --push-rate) starts mid-episode, not at a reset.
-    resets = [demo for demo in demos if EP_META_PUSHED_AT not in demo.ep_meta]
+    # A demo recorded from a push or a takeover on (graphdiff-demos) starts mid-episode, not at a reset.
+    resets = [demo for demo in demos if not starts_mid_episode(demo.ep_meta)]
     if not resets:
         raise ValueError(
-            f"{path}: every demo (filter {filter_key!r}) starts where a push left the arm (ep_meta "
-            f"{EP_META_PUSHED_AT!r}), not at a reset: none can start an episode"
+            f"{path}: every demo (filter {filter_key!r}) starts mid-episode, where a push or a takeover left the "
+            "arm: none can start an episode"
         )
     if len(resets) < len(demos):
         logger.info(
-            "%s: %d demos recorded from a push on skipped (they start mid-episode)", path, len(demos) - len(resets)
+            "%s: %d demos recorded from a push or a takeover on skipped (they start mid-episode)",
+            path,
+            len(demos) - len(resets),
         )
     return [(demo.states[0], demo.model_file) for demo in resets]
 

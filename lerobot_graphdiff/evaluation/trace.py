@@ -116,6 +116,92 @@ def first_step_outside(
     return (int(hits[0, 0]), int(hits[0, 1])) if len(hits) else None
 
 
+class ClosedLoop:
+    """A checkpoint driving the robosuite env exactly as ``lerobot-eval`` does (LeRobot's ``make_env``, env
+    processors and ``preprocess_observation``), one step at a time, with the robosuite env in reach between steps.
+
+    ``reset(seed)`` starts the episode ``lerobot-eval`` starts from seed ``seed`` (and seeds torch with it);
+    ``act(observation)`` is the policy's command (A,) in the env's units; ``step(action)`` returns the next
+    observation and whether the episode ended. ``task`` defaults to the task the checkpoint was trained on (its
+    graph topology); a checkpoint without one (LeRobot's ``diffusion``) needs it. ``policy_overrides`` set config
+    fields before the policy is built (default: the job's evaluation sampler, in float32). Use as a context manager,
+    or call :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        checkpoint: str | Path,
+        task: str | None = None,
+        objects: str = "randomised",
+        episode_length: int | None = None,
+        policy_overrides: dict | None = None,
+    ):
+        from lerobot.envs.factory import make_env, make_env_pre_post_processors
+
+        from lerobot_graphdiff.envs.configuration_robosuite import RobosuiteEnvConfig
+        from lerobot_graphdiff.graph.spec import get_task_spec
+        from lerobot_graphdiff.pipelines.main_job import EVAL_POLICY_FIELDS
+        from lerobot_graphdiff.policies.loading import load_policy
+
+        if objects not in OBJECT_DISTRIBUTIONS:
+            raise ValueError(f"objects must be one of {sorted(OBJECT_DISTRIBUTIONS)}, got {objects!r}")
+        overrides = EVAL_POLICY_FIELDS if policy_overrides is None else policy_overrides
+        self.policy, self.preprocessor, self.postprocessor = load_policy(checkpoint, overrides=overrides)
+        trained_on = (getattr(self.policy.config, "graph_topology", None) or {}).get("task")
+        if task is not None and trained_on is not None and task != trained_on:
+            raise ValueError(f"{checkpoint}: the checkpoint was trained on {trained_on}, not {task}")
+        self.task = task or trained_on
+        if self.task is None:
+            raise ValueError(f"{checkpoint}: the checkpoint names no task (no graph topology); pass the task")
+        self.objects = objects
+        self.spec = get_task_spec(self.task)
+        env_cfg = RobosuiteEnvConfig(
+            task=self.task, episode_length=episode_length, render_mode=None, **OBJECT_DISTRIBUTIONS[objects]
+        )
+        self.vector_env = next(iter(next(iter(make_env(env_cfg, n_envs=1, use_async_envs=False).values())).values()))
+        self.env_pre, self.env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=self.policy.config)
+        self.env = self.vector_env.envs[0]  # the one sub-env, under LeRobot's wrappers
+        # What lerobot-eval adds to every observation.
+        self._task_strings = list(self.vector_env.call("task_description"))
+
+    @property
+    def robosuite_env(self):
+        """The robosuite env under the wrappers (its sim holds the current state)."""
+        return self.env.get_wrapper_attr("robosuite_env")
+
+    def reset(self, seed: int) -> dict:
+        from lerobot.envs.utils import NEW_ROLLOUT_OPTION
+
+        torch.manual_seed(seed)
+        self.policy.reset()
+        # NEW_ROLLOUT_OPTION thaws LeRobot's FreezeAfterEpisodeEnd, which replays an ended episode otherwise.
+        observation, _ = self.vector_env.reset(seed=[seed], options={NEW_ROLLOUT_OPTION: True})
+        return observation
+
+    def act(self, observation: dict) -> np.ndarray:
+        from lerobot.envs.utils import preprocess_observation
+
+        batch = preprocess_observation(observation)
+        batch["task"] = self._task_strings
+        batch = self.preprocessor(self.env_pre(batch))
+        with torch.inference_mode():
+            action = self.postprocessor(self.policy.select_action(batch))
+        return self.env_post({ACTION: action})[ACTION].cpu().numpy()[0]
+
+    def step(self, action: np.ndarray) -> tuple[dict, bool]:
+        observation, _, terminated, truncated, _ = self.vector_env.step(action[None])
+        return observation, bool(terminated[0] or truncated[0])
+
+    def close(self) -> None:
+        self.vector_env.close()
+
+    def __enter__(self) -> ClosedLoop:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def trace_episodes(
     checkpoint: str | Path,
     seeds: Iterable[int],
@@ -126,66 +212,29 @@ def trace_episodes(
 ) -> Iterator[EpisodeTrace]:
     """The traces of ``checkpoint``'s episodes from ``seeds``, one at a time (each episode runs when it is asked for).
 
-    ``task`` defaults to the task the checkpoint was trained on (its graph topology); a checkpoint without one
-    (LeRobot's ``diffusion``) needs it. ``policy_overrides`` set config fields before the policy is built (default:
-    the job's evaluation sampler, in float32). The job evaluates with one policy thread (``OMP_NUM_THREADS=1``): run
+    The arguments are :class:`ClosedLoop`'s. The job evaluates with one policy thread (``OMP_NUM_THREADS=1``): run
     with the same for the job's own floating-point results.
     """
-    from lerobot.envs.factory import make_env, make_env_pre_post_processors
-    from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
-
-    from lerobot_graphdiff.envs.configuration_robosuite import RobosuiteEnvConfig
-    from lerobot_graphdiff.graph.spec import get_task_spec
-    from lerobot_graphdiff.pipelines.main_job import EVAL_POLICY_FIELDS
-    from lerobot_graphdiff.policies.loading import load_policy
-
-    if objects not in OBJECT_DISTRIBUTIONS:
-        raise ValueError(f"objects must be one of {sorted(OBJECT_DISTRIBUTIONS)}, got {objects!r}")
-    overrides = EVAL_POLICY_FIELDS if policy_overrides is None else policy_overrides
-    policy, preprocessor, postprocessor = load_policy(checkpoint, overrides=overrides)
-    trained_on = (getattr(policy.config, "graph_topology", None) or {}).get("task")
-    if task is not None and trained_on is not None and task != trained_on:
-        raise ValueError(f"{checkpoint}: the checkpoint was trained on {trained_on}, not {task}")
-    task = task or trained_on
-    if task is None:
-        raise ValueError(f"{checkpoint}: the checkpoint names no task (no graph topology); pass the task")
-    spec = get_task_spec(task)
-    low, high = action_range(postprocessor)
-    env_cfg = RobosuiteEnvConfig(
-        task=task, episode_length=episode_length, render_mode=None, **OBJECT_DISTRIBUTIONS[objects]
-    )
-    vector_env = next(iter(next(iter(make_env(env_cfg, n_envs=1, use_async_envs=False).values())).values()))
-    env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy.config)
-    env = vector_env.envs[0]  # the one sub-env, under LeRobot's wrappers
-    task_strings = list(vector_env.call("task_description"))  # what lerobot-eval adds to every observation
-    try:
+    with ClosedLoop(checkpoint, task, objects, episode_length, policy_overrides) as loop:
+        low, high = action_range(loop.postprocessor)
         for seed in seeds:
-            torch.manual_seed(seed)
-            policy.reset()
-            # NEW_ROLLOUT_OPTION thaws LeRobot's FreezeAfterEpisodeEnd, which replays an ended episode otherwise.
-            observation, _ = vector_env.reset(seed=[seed], options={NEW_ROLLOUT_OPTION: True})
+            observation = loop.reset(seed)
             positions, features, actions = [], [], []
             done = False
             while not done:
                 positions.append(observation["graph.node_positions"][0].copy())
                 features.append(observation["graph.node_features"][0].copy())
-                batch = preprocess_observation(observation)
-                batch["task"] = task_strings
-                batch = preprocessor(env_pre(batch))
-                with torch.inference_mode():
-                    action = postprocessor(policy.select_action(batch))
-                action = env_post({ACTION: action})[ACTION].cpu().numpy()
-                actions.append(action[0].astype(np.float32))
-                observation, _, terminated, truncated, _ = vector_env.step(action)
-                done = bool(terminated[0] or truncated[0])
-            milestones = env.get_wrapper_attr("last_episode_milestones")
+                action = loop.act(observation)
+                actions.append(action.astype(np.float32))
+                observation, done = loop.step(action)
+            milestones = loop.env.get_wrapper_attr("last_episode_milestones")
             if milestones is None:
                 raise RuntimeError(f"seed {seed}: the episode ended but the env recorded no milestones")
             yield EpisodeTrace(
                 seed=seed,
                 objects=objects,
-                node_names=spec.node_names,
-                action_names=tuple(spec.action_names),
+                node_names=loop.spec.node_names,
+                action_names=tuple(loop.spec.action_names),
                 node_positions=np.stack(positions),
                 node_features=np.stack(features),
                 actions=np.stack(actions),
@@ -194,5 +243,3 @@ def trace_episodes(
                 success=milestones["success"] is not None,  # the env's success check, as its info["is_success"]
                 milestones=milestones,
             )
-    finally:
-        vector_env.close()

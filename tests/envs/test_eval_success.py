@@ -138,5 +138,5 @@ def test_init_states_leave_out_demos_that_start_where_a_push_left_the_arm(lift_d
     with h5py.File(copy, "r+") as h5:
         for name in names:
             h5["data"][name].attrs["ep_meta"] = json.dumps({EP_META_PUSHED_AT: 40})
-    with pytest.raises(ValueError, match="every demo .* starts where a push left the arm"):
+    with pytest.raises(ValueError, match="every demo .* starts mid-episode"):
         _read_initial_states(str(copy), None, "Lift")

@@ -113,6 +113,10 @@ class Push:
         return Push(int(rng.integers(low, high + 1)), operator.push_steps, np.clip(command, -1.0, 1.0))
 
 
+class CannotResume(ValueError):
+    """A mid-episode state from which an expert's plan cannot go on (e.g. past the phase it could take over in)."""
+
+
 @dataclass(frozen=True)
 class ArmTarget:
     """Where one arm should go: world position of the grip site, gripper yaw (rad), gripper command."""
@@ -176,7 +180,10 @@ class _Sequence:
             return "done"
         if self.tracks:
             return "/".join(track.name for track in self.tracks)
-        return self.phases[self.index].name
+        phase = self.phases[self.index]
+        if isinstance(phase, Parallel):  # not started yet: each track's first phase
+            return "/".join(track[0].name if track else "done" for track in phase.tracks)
+        return phase.name
 
     def step(self, expert: WaypointExpert, obs: dict) -> list[tuple[ArmTarget, float]]:
         """This step's target and speed for each of the robots; moves on when the current phase ends."""
@@ -235,6 +242,7 @@ class WaypointExpert(ABC):
     """
 
     max_steps: int = 300
+    supports_resume: bool = False  # whether plan(obs, resume=True) exists (see resume)
 
     def __init__(self, env, operator: Operator):
         self.env = env
@@ -248,13 +256,24 @@ class WaypointExpert(ABC):
     def reset(self, obs: dict) -> None:
         self._sequence = _Sequence(self.plan(obs), tuple(range(len(self.env.robots))))
 
+    def resume(self, obs: dict) -> None:
+        """Take over mid-episode (from a policy's state, for takeover demos): re-plan with ``plan(obs,
+        resume=True)``, which leaves out the phases whose goal the sim's state already holds. Call :meth:`reset` on
+        the episode's first state before, in the same sim: an expert may keep poses of it (the arms' rest yaws).
+        Raises :class:`CannotResume` for a state the plan has no phase for, NotImplementedError for an expert
+        without ``supports_resume``."""
+        if not self.supports_resume:
+            raise NotImplementedError(f"{type(self).__name__} cannot take over mid-episode")
+        self._sequence = _Sequence(self.plan(obs, resume=True), tuple(range(len(self.env.robots))))
+
     @property
     def finished(self) -> bool:
         return self._sequence.finished
 
     @property
     def phase_name(self) -> str:
-        """The current phase's name ("done" at the end); in a Parallel block, each arm's, joined by '/'."""
+        """The current phase's name ("done" at the end); in a Parallel block, each arm's, joined by '/' (before
+        the block's first step, each track's first phase)."""
         return self._sequence.name
 
     # --- robot state ----------------------------------------------------------------------------------------

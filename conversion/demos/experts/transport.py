@@ -14,6 +14,7 @@ from conversion.demos.experts.base import (
     GRIPPER_CLOSED,
     GRIPPER_OPEN,
     ArmTarget,
+    CannotResume,
     Operator,
     Parallel,
     Waypoint,
@@ -31,6 +32,7 @@ HANDOVER_Z = 1.0
 HANDOVER_Y0 = -0.10  # robot0's grip at the handover (both arms near the end of their reach)
 HANDOVER_GAP = 0.13  # distance along the handle between the two grips
 READY_POSE = np.array([0.0, 0.16, 1.08])  # robot1 waits here for the hammer
+LID_DOWN_Z = 0.92  # lid handle below this: set down on the table (it is at ~0.83 there, ~0.98 on the bin)
 
 # Operators differ in hover height, speed, pauses and gripper closing time; grasp heights, yaws and carry
 # heights are fixed by the objects and the bins' walls (lift_height, grasp_height, yaw_offset are unused).
@@ -50,6 +52,7 @@ class TransportExpert(WaypointExpert):
     """Lid off + trash out (in parallel), then pick the hammer, hand it over, drop it in the target bin."""
 
     max_steps = 1200
+    supports_resume = True
 
     # --- scene ------------------------------------------------------------------------------------------------
     def _geom(self, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -74,11 +77,40 @@ class TransportExpert(WaypointExpert):
         yaw = float(np.arctan2(bar_axis_xy[1], bar_axis_xy[0]))
         return nearest_equivalent(yaw, self.eef_yaw(robot) if reference is None else reference, np.pi)
 
+    def _holds(self, robot: int, obj) -> bool:
+        return bool(self.env._check_grasp(gripper=self.env.robots[robot].gripper, object_geoms=obj))
+
+    def _resume_points(self) -> tuple[str, str]:
+        """The phases robot0's and robot1's tracks resume at from the sim's state (see :meth:`resume`)."""
+        transport = self.env.transport
+        if self._holds(1, transport.payload):
+            raise CannotResume("robot1 already holds the hammer: takeovers start before the handover")
+        if self._holds(0, transport.payload):
+            robot0 = "lift_hammer"
+        elif self._holds(0, transport.lid):
+            robot0 = "lift_lid"
+        elif transport.lid_handle_pos[2] < LID_DOWN_Z:
+            robot0 = "hover_hammer"
+        else:
+            robot0 = "high_lid"
+        if transport.trash_in_trash_bin:
+            robot1 = "ready"
+        elif self._holds(1, transport.trash):
+            robot1 = "lift_trash"
+        else:
+            robot1 = "high_trash"
+        return robot0, robot1
+
     # --- plan -------------------------------------------------------------------------------------------------
-    def plan(self, obs: dict) -> list[Waypoint | Parallel]:
+    def plan(self, obs: dict, resume: bool = False) -> list[Waypoint | Parallel]:
+        """The task's phases; with ``resume``, from the sim's current state: each arm's track of the first block
+        starts at the phase its state calls for (robot0: the lid, the hammer's pick or its lift; robot1: the trash
+        or its ready pose), the arms' rest yaws are those of the episode's first plan."""
         op = self.operator
         frozen: dict = {}
-        natural = [self.eef_yaw(0), self.eef_yaw(1)]
+        if not resume:
+            self._natural = [self.eef_yaw(0), self.eef_yaw(1)]
+        natural = self._natural
         lid_drop = LID_DROP + self.place_offset()
 
         def hold(robot: int, key: str, gripper: float) -> ArmTarget:
@@ -173,6 +205,12 @@ class TransportExpert(WaypointExpert):
             Waypoint("release_trash", lambda o: [hold(1, "release_trash", GRIPPER_OPEN)], tolerance=None, hold_steps=8),
             Waypoint("ready", lambda o: [ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN)], tolerance=0.015, max_steps=150),
         )
+        if resume:
+            starts = self._resume_points()
+            lid_and_hammer, trash_out = (
+                track[[phase.name for phase in track].index(start) :]
+                for track, start in zip((lid_and_hammer, trash_out), starts)
+            )
         phases = [
             # robot0 sets the lid aside and lifts the hammer, robot1 bins the trash and gets ready, each on its own
             Parallel("lid_hammer_and_trash", (lid_and_hammer, trash_out)),

@@ -22,7 +22,7 @@ from conversion.demos.experts.base import (
 from conversion.demos.experts.lift import LiftExpert
 from conversion.demos.experts.square import MISS_HEIGHT, MISS_SIDEWAYS, SquareExpert
 from conversion.demos.experts.transport import LID_DROP, LID_DROP_JITTER, TransportExpert
-from conversion.demos.generate_demos import _episode_seed, observe, run_episode
+from conversion.demos.generate_demos import attempt_seed, observe, run_episode
 from conversion.robomimic_layout import EP_META_PUSHED_AT
 from lerobot_graphdiff.sim.make import OSC_POSE, make_task_env
 
@@ -80,7 +80,7 @@ def test_a_square_regrasp_closes_on_nothing_above_the_handle_then_grasps_and_pla
                     opening["at_miss"] = np.abs(self.env.sim.data.qpos[finger_qpos]).sum()
                 return super().policy(obs)
 
-        np.random.seed(_episode_seed(0, 0))
+        np.random.seed(attempt_seed(0, 0))
         demo, success = run_episode(env, Probe(env, operator), 1, np.random.default_rng(0), 0.0, SquareExpert.max_steps)
         # The two finger joints sum to ~0.006 m closed on nothing, ~0.03 m on the 3.2 cm wide handle.
         assert opening["at_miss"] < 0.01, "the fingers closed on the handle, not on nothing"
@@ -100,7 +100,7 @@ def test_a_pushed_demo_starts_centimetres_off_the_experts_path_and_the_expert_re
     try:
         runs = []
         for op in (operator, pushed_operator):
-            np.random.seed(_episode_seed(0, 1))
+            np.random.seed(attempt_seed(0, 1))
             expert = SquareExpert(env, op)
             runs.append(run_episode(env, expert, 1, np.random.default_rng([0, 1, 1]), 0.0, SquareExpert.max_steps))
     finally:

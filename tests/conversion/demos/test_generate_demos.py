@@ -238,3 +238,43 @@ def test_push_rate_outside_0_1_is_refused_before_anything_is_written(tmp_path):
     with pytest.raises(ValueError, match=r"push_rate must be in \[0, 1\], got 1.5"):
         generate_demos("Lift", 1, tmp_path / "x.hdf5", push_rate=1.5, progress=False)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_copied_demos_keep_their_masks_and_a_file_of_another_env_is_refused(demo_files, tmp_path):
+    """copy_demos_from renumbers the demos after those written, each in the mask it had; the added demos are split
+    among themselves; a file recorded in another env is named and nothing is written."""
+    import robosuite
+
+    lift = demo_files["lift_mh"]  # 3 demos: 2 train, 1 valid
+    env_args = make_env_args("Lift", robosuite.__version__, base_env_kwargs("Lift", OSC_POSE))
+    output = tmp_path / "merged.hdf5"
+    with h5py.File(lift) as source, RobomimicWriter(output, env_args) as writer:
+        assert writer.copy_demos_from(lift) == 3 and writer.num_demos == 0
+        writer.add_demo(_demo_from(source["data"]["demo_0"]))
+        writer.add_demo(_demo_from(source["data"]["demo_1"]))
+    with h5py.File(lift) as source, h5py.File(output) as h5:
+        masks = {name: sorted(k.decode() for k in h5["mask"][name][()]) for name in ("train", "valid")}
+        assert masks == {"train": ["demo_0", "demo_1", "demo_3"], "valid": ["demo_2", "demo_4"]}
+        for key in ("demo_0", "demo_1", "demo_2"):
+            np.testing.assert_array_equal(h5["data"][key]["states"][()], source["data"][key]["states"][()])
+        assert h5["data"].attrs["total"] == sum(h5["data"][k].attrs["num_samples"] for k in h5["data"])
+    refused = tmp_path / "refused.hdf5"
+    with pytest.raises(ValueError, match="square_mh.hdf5: recorded with other env_args"):
+        with RobomimicWriter(refused, env_args) as writer:
+            writer.copy_demos_from(demo_files["square_mh"])
+    assert not refused.exists()
+
+
+def _demo_from(group: h5py.Group) -> DemoRecord:
+    """A DemoRecord holding a written demo's arrays again."""
+    demo = DemoRecord(model_file=group.attrs["model_file"], ep_meta=json.loads(group.attrs["ep_meta"]))
+    keys = list(group["obs"])
+    for t in range(group.attrs["num_samples"]):
+        demo.add_step(
+            group["states"][t],
+            {k: group["obs"][k][t] for k in keys},
+            group["actions"][t],
+            group["rewards"][t],
+            {k: group["next_obs"][k][t] for k in keys},
+        )
+    return demo

@@ -10,7 +10,7 @@ import pytest
 
 from conversion.demos.experts import operators_for
 from conversion.demos.experts.square import SquareExpert
-from conversion.demos.generate_demos import _episode_seed, run_episode
+from conversion.demos.generate_demos import attempt_seed, run_episode
 from conversion.demos.robomimic_writer import RobomimicWriter, make_env_args
 from conversion.robomimic_layout import EP_META_GRIPPER_COMMANDS, EP_META_PUSHED_AT
 from conversion.to_lerobot import verify
@@ -45,7 +45,7 @@ def carried_push_file(tmp_path_factory):
     env = make_task_env(TASK, controller=OSC_POSE)
 
     def episode(op):  # from the same reset every time
-        np.random.seed(_episode_seed(0, 0))
+        np.random.seed(attempt_seed(0, 0))
         demo, success = run_episode(
             env, SquareExpert(env, op), 1, np.random.default_rng(0), 0.0, SquareExpert.max_steps
         )
