@@ -10,8 +10,9 @@ Attempt ``k``: the checkpoint runs in the JOINT_VELOCITY env exactly as lerobot-
 the evaluations' seeds, which are below :data:`FIRST_EPISODE_SEED`), for a number of steps drawn in ``window``. The
 sim (model, state, the grippers' integrated commands) then moves into the expert's OSC_POSE env, the expert plans on
 the episode's first state and resumes on the current one (:meth:`WaypointExpert.resume`), and the attempt is kept if
-the expert succeeds. A kept demo starts at the takeover state, like a pushed demo: ``ep_meta["taken_over_at"]`` is the
-policy's step, ``ep_meta["gripper_commands"]`` the grippers' commands there.
+the expert succeeds within what is left of the evaluation's episode. A kept demo starts at the takeover state, like a
+pushed demo: ``ep_meta["taken_over_at"]`` is the policy's step, ``ep_meta["gripper_commands"]`` the grippers'
+commands there.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ class _TakeoverRunner:
     def __init__(self, task: str, checkpoint: str, seed: int, window: tuple[int, int]):
         import torch
 
+        from lerobot_graphdiff.envs.robosuite_env import DEFAULT_EPISODE_LENGTHS
         from lerobot_graphdiff.evaluation.trace import ClosedLoop
 
         torch.set_num_threads(1)  # one process per core
@@ -47,6 +49,7 @@ class _TakeoverRunner:
         self.operator = operators_for(task, "ph")[0]
         self.expert_cls = expert_class(task)
         self.seed, self.window = seed, window
+        self.episode_length = DEFAULT_EPISODE_LENGTHS[task]
 
     def __call__(self, attempt: int) -> DemoRecord | None:
         rng = np.random.default_rng([self.seed, attempt, 2])
@@ -76,7 +79,9 @@ class _TakeoverRunner:
             return None
         meta = {EP_META_TAKEN_OVER_AT: takeover_at, EP_META_GRIPPER_COMMANDS: grippers, "operator": self.operator.name}
         demo = DemoRecord(model_file=env.sim.model.get_xml(), ep_meta=meta)
-        demo, success = record_expert(env, expert, obs, demo, rng, 0.0, self.expert_cls.max_steps)
+        # What is left of the evaluation's episode: a slower recovery would teach the policy to run out of time.
+        budget = self.episode_length - takeover_at
+        demo, success = record_expert(env, expert, obs, demo, rng, 0.0, budget)
         return demo if success else None
 
     def close(self) -> None:
