@@ -60,7 +60,8 @@ class GenerationReport:
         copied = f"\ncopied first: {self.copied} demos of the base file" if self.copied else ""
         return (
             f"{self.num_demos} {self.task} demos ({self.style}, {self.total_steps} steps) -> {self.output}\n"
-            f"expert success rate: {self.num_demos}/{self.attempts} = {100 * self.success_rate:.1f}%\n"
+            f"{'takeovers kept' if self.style == 'takeover' else 'expert success rate'}: "
+            f"{self.num_demos}/{self.attempts} = {100 * self.success_rate:.1f}%\n"
             f"speed: {self.demos_per_second:.2f} demos/s ({self.seconds:.1f} s)\n"
             f"operators: {operators}{pushed}{copied}"
         )

@@ -134,6 +134,12 @@ class RobomimicWriter:
         """Copy every demo of the robomimic file ``path`` as it is (renumbered after those already written), each
         in the mask it has there (robomimic's ``mask/train`` / ``mask/valid``); returns how many. The file must
         have been recorded in the same env (``env_args``), and every demo must be in one of the two masks."""
+        try:
+            return self._copy_demos(path)
+        except (OSError, KeyError) as err:
+            raise ValueError(f"{path}: not a robomimic file with {DATA_GROUP} env_args and both masks ({err})") from err
+
+    def _copy_demos(self, path: str | Path) -> int:
         with h5py.File(path, "r") as source:
             source_args = json.loads(source[DATA_GROUP].attrs[ATTR_ENV_ARGS])
             if source_args != json.loads(json.dumps(self.env_args)):  # as stored: tuples become lists

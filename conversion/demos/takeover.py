@@ -6,8 +6,8 @@ robot0 holding the hammer short of the handover point, robot1 away from its read
 to imitate. A takeover demo starts in such a state, with the expert's actions as labels.
 
 Attempt ``k``: the checkpoint runs in the JOINT_VELOCITY env exactly as lerobot-eval runs it
-(:class:`~lerobot_graphdiff.evaluation.trace.ClosedLoop`, randomised objects), from a seed of its own (never one of
-the evaluations' seeds, which are below :data:`FIRST_EPISODE_SEED`), for a number of steps drawn in ``window``. The
+(:class:`~lerobot_graphdiff.evaluation.trace.ClosedLoop`, randomised objects), from a seed of its own (at or above
+:data:`FIRST_EPISODE_SEED`, so never one of an evaluation's at the jobs' default seeds, 1000 + i), for a number of steps drawn in ``window``. The
 sim (model, state, the grippers' integrated commands) then moves into the expert's OSC_POSE env, the expert plans on
 the episode's first state and resumes on the current one (:meth:`WaypointExpert.resume`), and the attempt is kept if
 the expert succeeds within what is left of the evaluation's episode. A kept demo starts at the takeover state, like a
@@ -30,7 +30,7 @@ from conversion.robomimic_layout import EP_META_GRIPPER_COMMANDS, EP_META_TAKEN_
 from lerobot_graphdiff.sim.grippers import gripper_commands, set_gripper_commands
 from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_task_env
 
-FIRST_EPISODE_SEED = 10**6  # the policy's episodes are seeded at or above this: evaluations use seeds 1000 + i
+FIRST_EPISODE_SEED = 10**6  # the policy's episodes are seeded at or above this: the jobs evaluate seeds 1000 + i
 DEFAULT_WINDOW = (150, 450)  # Transport: from the hammer's grasp to the handover in a policy's episodes
 
 
@@ -111,12 +111,17 @@ def generate_takeover_demos(
     """
     import robosuite
 
+    from lerobot_graphdiff.envs.robosuite_env import DEFAULT_EPISODE_LENGTHS
+
     if num_demos < 1:
         raise ValueError(f"num_demos must be >= 1, got {num_demos}")
-    if not 0 < window[0] <= window[1]:
-        raise ValueError(f"window must be two steps 0 < first <= last, got {window}")
     if not expert_class(task).supports_resume:
         raise ValueError(f"takeover demos need an expert that can take over mid-episode; {task}'s cannot")
+    if not 0 < window[0] <= window[1] < DEFAULT_EPISODE_LENGTHS.get(task, 0):
+        raise ValueError(
+            f"window must be two steps 0 < first <= last < the {task} episode's {DEFAULT_EPISODE_LENGTHS.get(task)}, "
+            f"got {window}"
+        )
     if not Path(checkpoint).is_dir():
         raise FileNotFoundError(f"checkpoint {checkpoint} is not a directory (a pretrained_model folder)")
     if workers < 1:
@@ -137,6 +142,6 @@ def generate_takeover_demos(
         run.attempts,
         run.total_steps,
         run.seconds,
-        {"takeover": num_demos},
+        {operators_for(task, "ph")[0].name: num_demos},
         copied=run.copied,
     )

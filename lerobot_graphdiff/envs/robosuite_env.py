@@ -147,7 +147,8 @@ class RobosuiteGraphEnv(gym.Env):
         init_states: a robomimic hdf5 file: ``reset(seed=s)`` starts from demo number ``s mod n`` of the file
             (its ``model_file`` and first state, in the file's demo order), as robomimic evaluates from dataset
             states; ``init_states_filter`` restricts the demos to a mask (e.g. "valid"). Demos recorded from a
-            push on (``ep_meta["pushed_at"]``) are left out: their first state is mid-episode.
+            push or a takeover on (``ep_meta["pushed_at"]``, ``ep_meta["taken_over_at"]``) are left out: their
+            first state is mid-episode.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_FREQ}

@@ -57,7 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
 def _takeover_conflict(args) -> str | None:
     """What is wrong with the takeover flags' combination, or None."""
     if args.takeover is None:
-        return "--base needs --takeover" if args.base is not None else None
+        if args.base is not None or tuple(args.takeover_window) != DEFAULT_WINDOW:
+            return "--base and --takeover-window need --takeover"
+        return None
     if args.noise or args.push_rate is not None or args.style != "ph":
         return "--takeover demos are the proficient operator's, without --noise, --push-rate or --style"
     if args.base is not None and not args.base.is_file():

@@ -93,10 +93,10 @@ class TransportExpert(WaypointExpert):
             robot0 = "hover_hammer"
         else:
             robot0 = "high_lid"
-        if transport.trash_in_trash_bin:
+        if self._holds(1, transport.trash):  # "in the bin" is a contact test: a held cube may touch it
+            robot1 = "release_trash" if transport.trash_in_trash_bin else "lift_trash"
+        elif transport.trash_in_trash_bin:
             robot1 = "ready"
-        elif self._holds(1, transport.trash):
-            robot1 = "lift_trash"
         else:
             robot1 = "high_trash"
         return robot0, robot1

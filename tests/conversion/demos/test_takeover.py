@@ -136,8 +136,18 @@ def test_graphdiff_demos_takeover_appends_the_checkpoints_episodes_taken_over(tr
     assert report.num_episodes == 3
 
     # Bad input is named and leaves nothing behind.
-    bad = subprocess.run([*cmd[:-2], "--takeover", str(tmp_path / "missing")], capture_output=True, text=True)
-    assert bad.returncode == 1 and "is not a directory" in bad.stderr
+    fresh = tmp_path / "not_written.hdf5"
+    bad_cmd = [GRAPHDIFF_DEMOS, "--task", TASK, "--num-demos", "1", "--output", str(fresh)]
+    bad = subprocess.run([*bad_cmd, "--takeover", str(tmp_path / "missing")], capture_output=True, text=True)
+    assert bad.returncode == 1 and "is not a directory" in bad.stderr and not fresh.exists()
+    not_h5 = tmp_path / "not_h5.hdf5"
+    not_h5.write_text("not hdf5")
+    bad = subprocess.run(
+        [*bad_cmd, "--takeover", str(checkpoint), "--base", str(not_h5)], capture_output=True, text=True
+    )
+    assert bad.returncode == 1 and "not a robomimic file" in bad.stderr and not fresh.exists()
+    window = subprocess.run([*bad_cmd, "--takeover-window", "3", "5"], capture_output=True, text=True)
+    assert window.returncode == 1 and "need --takeover" in window.stderr
     lift = subprocess.run(
         [
             GRAPHDIFF_DEMOS,
