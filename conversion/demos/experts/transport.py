@@ -31,6 +31,11 @@ LID_DROP_JITTER = 0.08
 HANDOVER_Z = 1.0
 HANDOVER_Y0 = -0.10  # robot0's grip at the handover (both arms near the end of their reach)
 HANDOVER_GAP = 0.13  # distance along the handle between the two grips
+# robot1's grip stays this close to the handle's centre (the 20 cm handle's ends at +-0.10; the expert's own grips
+# reach 0.09), and no closer than MIN_HANDOVER_GAP to robot0's: a takeover of a hammer held elsewhere shrinks the gap.
+GRIP_REACH = 0.09
+HANDLE_HALF_LENGTH = 0.10
+MIN_HANDOVER_GAP = 0.10
 READY_POSE = np.array([0.0, 0.16, 1.08])  # robot1 waits here for the hammer
 LID_DOWN_Z = 0.92  # lid handle below this: set down on the table (it is at ~0.83 there, ~0.98 on the bin)
 
@@ -79,6 +84,27 @@ class TransportExpert(WaypointExpert):
 
     def _holds(self, robot: int, obj) -> bool:
         return bool(self.env._check_grasp(gripper=self.env.robots[robot].gripper, object_geoms=obj))
+
+    def _closing(self, robot: int) -> bool:
+        """Whether the robot's gripper was still closing: its integrated finger targets (the Panda's moves
+        ``[-0.2, +0.2]`` per closing step, from ``[1, -1]`` open to ``[-1, 1]`` closed) short of closed."""
+        return float(self.env.robots[robot].gripper["right"].current_action[-1]) < GRIPPER_CLOSED - 1e-6
+
+    def _handover_grips(self, centre: np.ndarray, toward_head: np.ndarray, head_to_robot1: bool) -> tuple[float, float]:
+        """robot0's and robot1's grips along the handle (m from its centre toward the head). The expert's own when
+        robot0 has not grasped the hammer yet; taking over a hammer robot0 holds, robot0's grip is where its
+        fingers are, and robot1's ``HANDOVER_GAP`` beyond it (shrunk to stay on the handle)."""
+        side = 1.0 if head_to_robot1 else -1.0
+        if not self._holds(0, self.env.transport.payload):
+            grip0 = -0.06 if head_to_robot1 else 0.04
+            return grip0, grip0 + side * HANDOVER_GAP
+        grip0 = float(np.dot((self.eef_pos(0) - centre)[:2], toward_head))
+        if abs(grip0) > HANDLE_HALF_LENGTH:
+            raise CannotResume(f"robot0 holds the hammer {grip0:+.3f} m along its handle: off the handle")
+        grip1 = float(np.clip(grip0 + side * HANDOVER_GAP, -GRIP_REACH, GRIP_REACH))
+        if abs(grip1 - grip0) < MIN_HANDOVER_GAP:
+            raise CannotResume(f"robot0 holds the hammer {grip0:+.3f} m along its handle: no room for robot1's grip")
+        return grip0, grip1
 
     def _resume_points(self) -> tuple[str, str]:
         """The phases robot0's and robot1's tracks resume at from the sim's state (see :meth:`resume`)."""
@@ -131,8 +157,7 @@ class TransportExpert(WaypointExpert):
         # Hammer: robot0 grips the handle on the side away from robot1, so the rest sticks out toward robot1.
         centre, toward_head = self._hammer()
         head_to_robot1 = toward_head[1] > 0
-        grip0_along = -0.06 if head_to_robot1 else 0.04  # along toward_head, from the handle centre
-        grip1_along = grip0_along + (HANDOVER_GAP if head_to_robot1 else -HANDOVER_GAP)
+        grip0_along, grip1_along = self._handover_grips(centre, toward_head, head_to_robot1)
         hammer_yaw0 = self._yaw_across(0, toward_head)
 
         def hammer_point(along: float) -> np.ndarray:
@@ -208,8 +233,8 @@ class TransportExpert(WaypointExpert):
         if resume:
             starts = self._resume_points()
             lid_and_hammer, trash_out = (
-                track[[phase.name for phase in track].index(start) :]
-                for track, start in zip((lid_and_hammer, trash_out), starts)
+                self._close_first(robot, track[[phase.name for phase in track].index(start) :])
+                for robot, (track, start) in enumerate(zip((lid_and_hammer, trash_out), starts))
             )
         phases = [
             # robot0 sets the lid aside and lifts the hammer, robot1 bins the trash and gets ready, each on its own
@@ -258,6 +283,19 @@ class TransportExpert(WaypointExpert):
             ], tolerance=0.02),
         ]
         return phases
+
+    def _close_first(self, robot: int, track: tuple) -> tuple:
+        """A track resumed at a lift whose gripper was still closing: first finish closing where the arm is."""
+        if not (track[0].name.startswith("lift_") and self._closing(robot)):
+            return track
+        pos, yaw = self.eef_pos(robot), self.eef_yaw(robot)
+        close = Waypoint(
+            f"close_{track[0].name.removeprefix('lift_')}_in_place",
+            lambda o: [ArmTarget(pos, yaw, GRIPPER_CLOSED)],
+            tolerance=None,
+            hold_steps=self.operator.close_steps,
+        )
+        return (close, *track)
 
     def _body(self, name: str) -> np.ndarray:
         return np.array(self.env.sim.data.body_xpos[self.env.sim.model.body_name2id(name)])

@@ -24,8 +24,9 @@ ATTEMPT = 2  # an attempt of seed 0 the expert succeeds in: robot0 holds the ham
 GRAPHDIFF_DEMOS = str(Path(sys.executable).parent / "graphdiff-demos")
 
 
-def _expert_until(env, steps: int):
-    """The proficient expert run ``steps`` steps from ATTEMPT's reset: (model xml, first state, state, grippers)."""
+def _expert_until(env, steps: int, stop=lambda expert: False):
+    """The proficient expert run from ATTEMPT's reset for ``steps`` steps, or until ``stop(expert)``: (model xml,
+    first state, state, grippers)."""
     np.random.seed(attempt_seed(0, ATTEMPT))
     env.reset()
     obs = observe(env)
@@ -33,6 +34,8 @@ def _expert_until(env, steps: int):
     expert = expert_class(TASK)(env, operators_for(TASK, "ph")[0])
     expert.reset(obs)
     for _ in range(steps):
+        if stop(expert):
+            break
         env.step(expert.policy(obs))
         obs = observe(env)
     return env.sim.model.get_xml(), first, env.sim.get_state().flatten(), gripper_commands(env)
@@ -69,8 +72,28 @@ def test_the_transport_expert_resumes_where_the_state_stands_and_succeeds(osc_en
     expert, obs = _resumed_expert(target, snapshot)
     assert target.transport.trash_in_trash_bin, "the state moved: the trash is binned at step 250"
     assert expert.phase_name == "lift_hammer/ready", expert.phase_name
+    centre, toward_head = expert._hammer()
+    grip0, grip1 = expert._handover_grips(centre, toward_head, toward_head[1] > 0)
+    assert abs(grip0 - (-0.06 if toward_head[1] > 0 else 0.04)) < 0.015, grip0  # measured where the expert gripped
+    assert abs(grip1 - grip0) == pytest.approx(0.13)
     demo, success = record_expert(target, expert, obs, DemoRecord(), np.random.default_rng(0), 0.0, 700)
     assert success and 0 < len(demo) < 700
+
+
+def test_a_resumed_expert_finishes_closing_before_it_lifts(osc_envs):
+    """Taken over while robot0's fingers already touch the hammer but its gripper is still closing, the expert
+    closes where the arm is before the lift (resuming at the lift would raise a half-closed grip)."""
+    source, target = osc_envs
+
+    def closing_on_the_hammer(expert) -> bool:
+        return expert._holds(0, source.transport.payload) and expert._closing(0)
+
+    snapshot = _expert_until(source, 400, closing_on_the_hammer)
+    assert snapshot[3][0][-1] < 1.0, "no step of the expert's with the fingers on the hammer while still closing"
+    expert, obs = _resumed_expert(target, snapshot)
+    assert expert.phase_name.startswith("close_hammer_in_place/"), expert.phase_name
+    demo, success = record_expert(target, expert, obs, DemoRecord(), np.random.default_rng(0), 0.0, 700)
+    assert success
 
 
 def test_resume_refuses_a_state_past_the_handover_and_needs_the_first_plan(osc_envs):
