@@ -15,7 +15,6 @@ from safetensors.torch import load_file
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 ARGS = [
-    "--policy.type=graphddpm",
     "--num_workers=0",
     "--batch_size=8",
     "--steps=4",
@@ -40,10 +39,12 @@ def _train(script: str, args: list[str]) -> str:
     return log
 
 
-def _run(script: str, dataset, output_dir: Path, flags: list[str], steps: int = 4) -> tuple[str, list[float]]:
+def _run(
+    script: str, dataset, output_dir: Path, flags: list[str], steps: int = 4, policy: str = "graphddpm"
+) -> tuple[str, list[float]]:
     log = _train(
         script,
-        [*ARGS, *flags, f"--dataset.repo_id={dataset.repo_id}", f"--dataset.root={dataset.root}",
+        [f"--policy.type={policy}", *ARGS, *flags, f"--dataset.repo_id={dataset.repo_id}", f"--dataset.root={dataset.root}",
          f"--output_dir={output_dir}"],
     )  # fmt: skip
     checkpoint = output_dir / "checkpoints" / f"{steps:06d}" / "pretrained_model"
@@ -80,11 +81,17 @@ def test_same_checkpoint_as_lerobot_train(lift_dataset, tmp_path, tiny_graphddpm
         _assert_same_tensors(tmp_path / "cached" / checkpoint / name, tmp_path / "plain" / checkpoint / name)
 
 
-def test_a_resumed_run_equals_an_uninterrupted_one(lift_dataset, tmp_path, tiny_graphddpm_flags):
+# ARGG as the Square and Transport configs train it: bfloat16 autocast, and random scored generation steps per batch.
+RESUMED_POLICIES = {"graphddpm": [], "argg": ["--policy.use_amp=true", "--policy.loss_steps=2"]}
+
+
+@pytest.mark.parametrize("policy", sorted(RESUMED_POLICIES))
+def test_a_resumed_run_equals_an_uninterrupted_one(lift_dataset, tmp_path, tiny_policy_flags, policy):
     """A 6-step run stopped after its step-3 checkpoint and resumed (--resume, the fused optimizer reloaded) ends
     with the uninterrupted run's weights, EMA weights, optimizer state and losses."""
+    flags = [*tiny_policy_flags[policy], *RESUMED_POLICIES[policy], "--steps=6", "--save_freq=3"]
     out = tmp_path / "run"
-    log, losses = _run("graphdiff-train", lift_dataset, out, [*tiny_graphddpm_flags, "--steps=6", "--save_freq=3"], 6)
+    log, losses = _run("graphdiff-train", lift_dataset, out, flags, 6, policy)
     checkpoints = out / "checkpoints"
     uninterrupted = tmp_path / "uninterrupted"
     (checkpoints / "000006").rename(uninterrupted)  # as if the run had stopped after step 3
