@@ -45,6 +45,7 @@ class GenerationReport:
     operators: dict[str, int] = field(default_factory=dict)
     pushed: int = 0  # demos recorded from a push on (Operator.push_rate)
     copied: int = 0  # demos copied from another file before these (takeover demos' base)
+    dropped: dict[str, int] = field(default_factory=dict)  # attempts not kept, by Dropped.reason
 
     @property
     def success_rate(self) -> float:
@@ -58,12 +59,14 @@ class GenerationReport:
         operators = ", ".join(f"{name} {count}" for name, count in self.operators.items())
         pushed = f"\npushed: {self.pushed} demos start where a push left the arm" if self.pushed else ""
         copied = f"\ncopied first: {self.copied} demos of the base file" if self.copied else ""
+        dropped = ", ".join(f"{count} {reason}" for reason, count in sorted(self.dropped.items(), key=lambda x: -x[1]))
+        dropped = f"\nnot kept: {dropped}" if dropped else ""
         return (
             f"{self.num_demos} {self.task} demos ({self.style}, {self.total_steps} steps) -> {self.output}\n"
             f"{'takeovers kept' if self.style == 'takeover' else 'expert success rate'}: "
             f"{self.num_demos}/{self.attempts} = {100 * self.success_rate:.1f}%\n"
             f"speed: {self.demos_per_second:.2f} demos/s ({self.seconds:.1f} s)\n"
-            f"operators: {operators}{pushed}{copied}"
+            f"operators: {operators}{pushed}{copied}{dropped}"
         )
 
 
@@ -221,13 +224,22 @@ def generate_demos(
 
 @dataclass(frozen=True)
 class AttemptsRun:
-    """What :func:`write_attempts` wrote: attempts made, steps and ``ep_meta`` of the demos kept, demos copied."""
+    """What :func:`write_attempts` wrote: attempts made, steps and ``ep_meta`` of the demos kept, demos copied,
+    the attempts not kept by :class:`Dropped` reason."""
 
     attempts: int
     total_steps: int
     ep_metas: list[dict]
     copied: int
     seconds: float
+    dropped: dict[str, int]
+
+
+@dataclass(frozen=True)
+class Dropped:
+    """An attempt that keeps no demo, and why (a runner's answer in place of None, counted in the report)."""
+
+    reason: str
 
 
 def write_attempts(
@@ -242,12 +254,12 @@ def write_attempts(
     progress: bool = True,
     base: str | Path | None = None,
 ) -> AttemptsRun:
-    """Write the demos of attempts 0, 1, ... (``make_runner()(k)``: a DemoRecord, or None for a failure, see
-    :func:`~conversion.parallel.ordered_map`) to ``output`` until ``num_demos`` are kept, after the demos of ``base``
-    (copied with their masks). After ``max_attempts`` raises RuntimeError(``give_up`` formatted with ``kept`` and
+    """Write the demos of attempts 0, 1, ... (``make_runner()(k)``: a DemoRecord, or None or a :class:`Dropped`
+    for a failure, see :func:`~conversion.parallel.ordered_map`) to ``output`` until ``num_demos`` are kept, after
+    the demos of ``base`` (copied with their masks). After ``max_attempts`` raises RuntimeError(``give_up`` formatted with ``kept`` and
     ``attempts``), writing nothing."""
     attempts = total_steps = 0
-    ep_metas = []
+    ep_metas, dropped = [], Counter()
     start = time.perf_counter()
     outcomes = ordered_map(make_runner, range(max_attempts), workers)
     try:
@@ -261,7 +273,9 @@ def write_attempts(
                     raise RuntimeError(give_up.format(kept=writer.num_demos, attempts=attempts))
                 demo = next(outcomes)
                 attempts += 1
-                if demo is not None:
+                if isinstance(demo, Dropped):
+                    dropped[demo.reason] += 1
+                elif demo is not None:
                     writer.add_demo(demo)
                     ep_metas.append(demo.ep_meta)
                     total_steps += len(demo)
@@ -269,4 +283,4 @@ def write_attempts(
                 bar.set_postfix(success=f"{writer.num_demos}/{attempts}")
     finally:
         outcomes.close()
-    return AttemptsRun(attempts, total_steps, ep_metas, copied, time.perf_counter() - start)
+    return AttemptsRun(attempts, total_steps, ep_metas, copied, time.perf_counter() - start, dict(dropped))

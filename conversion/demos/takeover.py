@@ -24,7 +24,14 @@ import numpy as np
 
 from conversion.demos.experts import expert_class, operators_for
 from conversion.demos.experts.base import CannotResume
-from conversion.demos.generate_demos import GenerationReport, attempt_seed, observe, record_expert, write_attempts
+from conversion.demos.generate_demos import (
+    Dropped,
+    GenerationReport,
+    attempt_seed,
+    observe,
+    record_expert,
+    write_attempts,
+)
 from conversion.demos.robomimic_writer import DemoRecord, make_env_args
 from conversion.robomimic_layout import EP_META_GRIPPER_COMMANDS, EP_META_TAKEN_OVER_AT
 from lerobot_graphdiff.sim.grippers import gripper_commands, set_gripper_commands
@@ -61,7 +68,7 @@ class _TakeoverRunner:
         for _ in range(takeover_at):
             observation, done = self.loop.step(self.loop.act(observation))
             if done:  # succeeded or went unstable before the takeover: nothing to recover from
-                return None
+                return Dropped("policy episodes ended before the takeover step")
         state, grippers = sim.get_state().flatten(), gripper_commands(self.loop.robosuite_env)
 
         env = self.env
@@ -75,14 +82,14 @@ class _TakeoverRunner:
         obs = observe(env)
         try:
             expert.resume(obs)
-        except CannotResume:
-            return None
+        except CannotResume as error:  # its message's first clause names the kind of state
+            return Dropped(f"states the expert cannot resume from ({str(error).split(':')[0]})")
         meta = {EP_META_TAKEN_OVER_AT: takeover_at, EP_META_GRIPPER_COMMANDS: grippers, "operator": self.operator.name}
         demo = DemoRecord(model_file=env.sim.model.get_xml(), ep_meta=meta)
         # What is left of the evaluation's episode: a slower recovery would teach the policy to run out of time.
         budget = self.episode_length - takeover_at
         demo, success = record_expert(env, expert, obs, demo, rng, 0.0, budget)
-        return demo if success else None
+        return demo if success else Dropped("expert recoveries that did not finish in the episode's remaining steps")
 
     def close(self) -> None:
         self.loop.close()
@@ -144,4 +151,5 @@ def generate_takeover_demos(
         run.seconds,
         {operators_for(task, "ph")[0].name: num_demos},
         copied=run.copied,
+        dropped=run.dropped,
     )

@@ -100,10 +100,10 @@ class TransportExpert(WaypointExpert):
             return grip0, grip0 + side * HANDOVER_GAP
         grip0 = float(np.dot((self.eef_pos(0) - centre)[:2], toward_head))
         if abs(grip0) > HANDLE_HALF_LENGTH:
-            raise CannotResume(f"robot0 holds the hammer {grip0:+.3f} m along its handle: off the handle")
+            raise CannotResume(f"robot0 grips the hammer off its handle: {grip0:+.3f} m along it from its centre")
         grip1 = float(np.clip(grip0 + side * HANDOVER_GAP, -GRIP_REACH, GRIP_REACH))
         if abs(grip1 - grip0) < MIN_HANDOVER_GAP:
-            raise CannotResume(f"robot0 holds the hammer {grip0:+.3f} m along its handle: no room for robot1's grip")
+            raise CannotResume(f"no room on the handle for robot1's grip: robot0's is {grip0:+.3f} m from its centre")
         return grip0, grip1
 
     def _resume_points(self) -> tuple[str, str]:

@@ -4,6 +4,7 @@ a checkpoint's episodes taken over by the expert after the base demos, in a file
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -146,6 +147,10 @@ def test_graphdiff_demos_takeover_appends_the_checkpoints_episodes_taken_over(tr
     proc = subprocess.run([*cmd, "--base", str(base), "--takeover-window", "3", "5"], capture_output=True, text=True)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
     assert "copied first: 2 demos of the base file" in proc.stdout
+    attempts = int(re.search(r"takeovers kept: 1/(\d+)", proc.stdout).group(1))
+    not_kept = re.search(r"not kept: (.*)", proc.stdout)
+    dropped = [int(n) for n in re.findall(r"(\d+) [a-z]", not_kept.group(1))] if not_kept else []
+    assert attempts == 1 + sum(dropped), proc.stdout  # every attempt not kept is counted under a reason
     with h5py.File(base) as source, h5py.File(output) as h5:
         assert sorted(h5["data"]) == ["demo_0", "demo_1", "demo_2"]
         masks = {name: sorted(k.decode() for k in h5["mask"][name][()]) for name in ("train", "valid")}
