@@ -270,7 +270,9 @@ def write_attempts(
             copied = writer.copy_demos_from(base) if base is not None else 0
             while writer.num_demos < num_demos:
                 if attempts >= max_attempts:
-                    raise RuntimeError(give_up.format(kept=writer.num_demos, attempts=attempts))
+                    reasons = ", ".join(f"{count} {reason}" for reason, count in dropped.most_common())
+                    reasons = f" (not kept: {reasons})" if reasons else ""
+                    raise RuntimeError(give_up.format(kept=writer.num_demos, attempts=attempts) + reasons)
                 demo = next(outcomes)
                 attempts += 1
                 if isinstance(demo, Dropped):

@@ -31,9 +31,10 @@ LID_DROP_JITTER = 0.08
 HANDOVER_Z = 1.0
 HANDOVER_Y0 = -0.10  # robot0's grip at the handover (both arms near the end of their reach)
 HANDOVER_GAP = 0.13  # distance along the handle between the two grips
-# robot1's grip stays this close to the handle's centre (the 20 cm handle's ends at +-0.10; the expert's own grips
-# reach 0.09), and no closer than MIN_HANDOVER_GAP to robot0's: a takeover of a hammer held elsewhere shrinks the gap.
-GRIP_REACH = 0.09
+# robot1's grip stays within the handle's (20 cm, ends at +-0.10 from its centre) reach of the expert's own grips:
+# up to 0.09 toward the free end, 0.07 toward the head (the fingers' pads would touch it beyond), and no closer than
+# MIN_HANDOVER_GAP to robot0's: a takeover of a hammer held elsewhere shrinks the gap.
+GRIP_REACH = (-0.09, 0.07)  # along the handle from its centre toward the head
 HANDLE_HALF_LENGTH = 0.10
 MIN_HANDOVER_GAP = 0.10
 READY_POSE = np.array([0.0, 0.16, 1.08])  # robot1 waits here for the hammer
@@ -86,7 +87,7 @@ class TransportExpert(WaypointExpert):
         return bool(self.env._check_grasp(gripper=self.env.robots[robot].gripper, object_geoms=obj))
 
     def _closing(self, robot: int) -> bool:
-        """Whether the robot's gripper was still closing: its integrated finger targets (the Panda's moves
+        """Whether the robot's gripper is not yet fully closed: its integrated finger targets (the Panda's moves
         ``[-0.2, +0.2]`` per closing step, from ``[1, -1]`` open to ``[-1, 1]`` closed) short of closed."""
         return float(self.env.robots[robot].gripper["right"].current_action[-1]) < GRIPPER_CLOSED - 1e-6
 
@@ -101,7 +102,7 @@ class TransportExpert(WaypointExpert):
         grip0 = float(np.dot((self.eef_pos(0) - centre)[:2], toward_head))
         if abs(grip0) > HANDLE_HALF_LENGTH:
             raise CannotResume(f"robot0 grips the hammer off its handle: {grip0:+.3f} m along it from its centre")
-        grip1 = float(np.clip(grip0 + side * HANDOVER_GAP, -GRIP_REACH, GRIP_REACH))
+        grip1 = float(np.clip(grip0 + side * HANDOVER_GAP, *GRIP_REACH))
         if abs(grip1 - grip0) < MIN_HANDOVER_GAP:
             raise CannotResume(f"no room on the handle for robot1's grip: robot0's is {grip0:+.3f} m from its centre")
         return grip0, grip1
@@ -134,6 +135,7 @@ class TransportExpert(WaypointExpert):
         or its ready pose), the arms' rest yaws are those of the episode's first plan."""
         op = self.operator
         frozen: dict = {}
+        starts = self._resume_points() if resume else None  # first: a state past the handover is named as such
         if not resume:
             self._natural = [self.eef_yaw(0), self.eef_yaw(1)]
         natural = self._natural
@@ -231,7 +233,6 @@ class TransportExpert(WaypointExpert):
             Waypoint("ready", lambda o: [ArmTarget(READY_POSE, natural[1], GRIPPER_OPEN)], tolerance=0.015, max_steps=150),
         )
         if resume:
-            starts = self._resume_points()
             lid_and_hammer, trash_out = (
                 self._close_first(robot, track[[phase.name for phase in track].index(start) :])
                 for robot, (track, start) in enumerate(zip((lid_and_hammer, trash_out), starts))
@@ -285,7 +286,7 @@ class TransportExpert(WaypointExpert):
         return phases
 
     def _close_first(self, robot: int, track: tuple) -> tuple:
-        """A track resumed at a lift whose gripper was still closing: first finish closing where the arm is."""
+        """A track resumed at a lift whose gripper is not yet fully closed: first close it where the arm is."""
         if not (track[0].name.startswith("lift_") and self._closing(robot)):
             return track
         pos, yaw = self.eef_pos(robot), self.eef_yaw(robot)

@@ -73,10 +73,11 @@ def test_the_transport_expert_resumes_where_the_state_stands_and_succeeds(osc_en
     expert, obs = _resumed_expert(target, snapshot)
     assert target.transport.trash_in_trash_bin, "the state moved: the trash is binned at step 250"
     assert expert.phase_name == "lift_hammer/ready", expert.phase_name
+    assert expert._holds(0, target.transport.payload)  # so the handover grips are measured, not the defaults
     centre, toward_head = expert._hammer()
     grip0, grip1 = expert._handover_grips(centre, toward_head, toward_head[1] > 0)
     assert abs(grip0 - (-0.06 if toward_head[1] > 0 else 0.04)) < 0.015, grip0  # measured where the expert gripped
-    assert abs(grip1 - grip0) == pytest.approx(0.13)
+    assert 0.10 <= abs(grip1 - grip0) <= 0.13 and -0.09 <= grip1 <= 0.07, (grip0, grip1)
     demo, success = record_expert(target, expert, obs, DemoRecord(), np.random.default_rng(0), 0.0, 700)
     assert success and 0 < len(demo) < 700
 
@@ -89,8 +90,9 @@ def test_a_resumed_expert_finishes_closing_before_it_lifts(osc_envs):
     def closing_on_the_hammer(expert) -> bool:
         return expert._holds(0, source.transport.payload) and expert._closing(0)
 
+    checker = expert_class(TASK)(source, operators_for(TASK, "ph")[0])  # reads the source env's state only
     snapshot = _expert_until(source, 400, closing_on_the_hammer)
-    assert snapshot[3][0][-1] < 1.0, "no step of the expert's with the fingers on the hammer while still closing"
+    assert closing_on_the_hammer(checker), "no step of the expert's with the fingers on the hammer, not fully closed"
     expert, obs = _resumed_expert(target, snapshot)
     assert expert.phase_name.startswith("close_hammer_in_place/"), expert.phase_name
     demo, success = record_expert(target, expert, obs, DemoRecord(), np.random.default_rng(0), 0.0, 700)
@@ -149,7 +151,7 @@ def test_graphdiff_demos_takeover_appends_the_checkpoints_episodes_taken_over(tr
     assert "copied first: 2 demos of the base file" in proc.stdout
     attempts = int(re.search(r"takeovers kept: 1/(\d+)", proc.stdout).group(1))
     not_kept = re.search(r"not kept: (.*)", proc.stdout)
-    dropped = [int(n) for n in re.findall(r"(\d+) [a-z]", not_kept.group(1))] if not_kept else []
+    dropped = [int(entry.split(" ", 1)[0]) for entry in not_kept.group(1).split(", ")] if not_kept else []
     assert attempts == 1 + sum(dropped), proc.stdout  # every attempt not kept is counted under a reason
     with h5py.File(base) as source, h5py.File(output) as h5:
         assert sorted(h5["data"]) == ["demo_0", "demo_1", "demo_2"]
