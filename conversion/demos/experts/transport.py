@@ -91,12 +91,14 @@ class TransportExpert(WaypointExpert):
         ``[-0.2, +0.2]`` per closing step, from ``[1, -1]`` open to ``[-1, 1]`` closed) short of closed."""
         return float(self.env.robots[robot].gripper["right"].current_action[-1]) < GRIPPER_CLOSED - 1e-6
 
-    def _handover_grips(self, centre: np.ndarray, toward_head: np.ndarray, head_to_robot1: bool) -> tuple[float, float]:
+    def _handover_grips(
+        self, centre: np.ndarray, toward_head: np.ndarray, head_to_robot1: bool, held: bool
+    ) -> tuple[float, float]:
         """robot0's and robot1's grips along the handle (m from its centre toward the head). The expert's own when
-        robot0 has not grasped the hammer yet; taking over a hammer robot0 holds, robot0's grip is where its
-        fingers are, and robot1's ``HANDOVER_GAP`` beyond it (shrunk to stay on the handle)."""
+        robot0 has not grasped the hammer yet; taking over a hammer robot0 holds (``held``), robot0's grip is where
+        its fingers are, and robot1's ``HANDOVER_GAP`` beyond it (shrunk to stay on the handle)."""
         side = 1.0 if head_to_robot1 else -1.0
-        if not self._holds(0, self.env.transport.payload):
+        if not held:
             grip0 = -0.06 if head_to_robot1 else 0.04
             return grip0, grip0 + side * HANDOVER_GAP
         grip0 = float(np.dot((self.eef_pos(0) - centre)[:2], toward_head))
@@ -159,7 +161,8 @@ class TransportExpert(WaypointExpert):
         # Hammer: robot0 grips the handle on the side away from robot1, so the rest sticks out toward robot1.
         centre, toward_head = self._hammer()
         head_to_robot1 = toward_head[1] > 0
-        grip0_along, grip1_along = self._handover_grips(centre, toward_head, head_to_robot1)
+        held = resume and starts[0] == "lift_hammer"  # _resume_points: robot0 holds the hammer
+        grip0_along, grip1_along = self._handover_grips(centre, toward_head, head_to_robot1, held)
         hammer_yaw0 = self._yaw_across(0, toward_head)
 
         def hammer_point(along: float) -> np.ndarray:

@@ -75,7 +75,7 @@ def test_the_transport_expert_resumes_where_the_state_stands_and_succeeds(osc_en
     assert expert.phase_name == "lift_hammer/ready", expert.phase_name
     assert expert._holds(0, target.transport.payload)  # so the handover grips are measured, not the defaults
     centre, toward_head = expert._hammer()
-    grip0, grip1 = expert._handover_grips(centre, toward_head, toward_head[1] > 0)
+    grip0, grip1 = expert._handover_grips(centre, toward_head, toward_head[1] > 0, held=True)
     assert abs(grip0 - (-0.06 if toward_head[1] > 0 else 0.04)) < 0.015, grip0  # measured where the expert gripped
     assert 0.10 <= abs(grip1 - grip0) <= 0.13 and -0.09 <= grip1 <= 0.07, (grip0, grip1)
     demo, success = record_expert(target, expert, obs, DemoRecord(), np.random.default_rng(0), 0.0, 700)
