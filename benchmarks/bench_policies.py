@@ -13,7 +13,7 @@ step) and end to end from the items ``graphdiff-train`` holds in memory (``Cache
 its caching took); CPU
 latency of one action chunk (batch 1, ``predict_action_chunk``, the median of
 :func:`lerobot_graphdiff.evaluation.latency.chunk_latency_ms`) at DDIM-10 and at the policy's default; and every
-policy's ratios to GraphDDPM and to diffusion.
+policy's ratios to GraphDDPM and to diffusion. ``--compile`` adds each graph policy with ``compile_model=true``.
 
     python benchmarks/bench_policies.py --dataset-root DIR [--repo-id local/lift] [--policies graphddpm argg ...]
 """
@@ -26,7 +26,7 @@ import itertools
 import json
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -110,7 +110,10 @@ def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
     policy = make_policy(config, ds_meta=meta)
     pre, _ = make_pre_post_processors(config, dataset_stats=meta.stats)
     optimizer = config.get_optimizer_preset().build(policy.get_optim_params())
-    dataset = LeRobotDataset(meta.repo_id, root=meta.root, delta_timestamps=resolve_delta_timestamps(config, meta))
+    episodes = list(range(args.episodes)) if args.episodes else None
+    dataset = LeRobotDataset(
+        meta.repo_id, root=meta.root, episodes=episodes, delta_timestamps=resolve_delta_timestamps(config, meta)
+    )
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=args.batch_size, shuffle=True, num_workers=args.num_workers, drop_last=True
     )
@@ -171,6 +174,9 @@ def main():
     parser.add_argument("--steps", type=int, default=8, help="timed training steps per measurement")
     parser.add_argument("--chunks", type=int, default=5, help="timed chunks per latency measurement")
     parser.add_argument("--num-workers", type=int, default=0)
+    parser.add_argument(
+        "--episodes", type=int, default=None, help="only the dataset's first N episodes (all by default)"
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--policies", nargs="+", choices=list(CANDIDATES), default=list(CANDIDATES))
     parser.add_argument(
@@ -185,18 +191,26 @@ def main():
         help="also ARGG generating the robots side by side (parallel_robots), scoring --argg-loss-steps if given; "
         "needs a two-arm dataset (TwoArmTransport): on one arm it is plain ARGG",
     )
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="also every graph policy above with compile_model=true (torch.compile; the first step compiles, untimed)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
-    results = {name: bench(name, CANDIDATES[name](meta), meta, args) for name in args.policies}
+    configs = {name: CANDIDATES[name](meta) for name in args.policies}
     if args.argg_loss_steps:
-        name = f"argg-loss{args.argg_loss_steps}"
-        config = shipped_config(ARGGConfig, "argg", loss_steps=args.argg_loss_steps)
-        results[name] = bench(name, config, meta, args)
+        configs[f"argg-loss{args.argg_loss_steps}"] = shipped_config(
+            ARGGConfig, "argg", loss_steps=args.argg_loss_steps
+        )
     if args.argg_parallel_robots:
         name = "argg-parallel" + (f"-loss{args.argg_loss_steps}" if args.argg_loss_steps else "")
-        config = shipped_config(ARGGConfig, "argg", parallel_robots=True, loss_steps=args.argg_loss_steps)
-        results[name] = bench(name, config, meta, args)
+        configs[name] = shipped_config(ARGGConfig, "argg", parallel_robots=True, loss_steps=args.argg_loss_steps)
+    if args.compile:
+        graph = {name: config for name, config in configs.items() if hasattr(config, "compile_model")}
+        configs.update({f"{name}-compiled": replace(config, compile_model=True) for name, config in graph.items()})
+    results = {name: bench(name, config, meta, args) for name, config in configs.items()}
 
     print(
         f"\nbatch {args.batch_size}, {args.threads} threads, num_workers {args.num_workers}, amp {args.amp}, "

@@ -103,6 +103,11 @@ class GraphPolicyConfig(PreTrainedConfig):
 
     min_normalization_range: float = 0.1
 
+    # torch.compile of the trained network's parts (LeRobot diffusion's ``compile_model``): the first steps pay for
+    # compilation (~20 s on 2 CPU cores), each later training step is cheaper (docs/results.md). The EMA weights,
+    # which evaluation uses, stay eager.
+    compile_model: bool = False
+
     # Training presets.
     optimizer_lr: float = 1e-4
     optimizer_betas: tuple[float, float] = (0.95, 0.999)

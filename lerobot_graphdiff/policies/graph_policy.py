@@ -68,6 +68,10 @@ class GraphPolicy(PreTrainedPolicy):
         self.config = config
         self.model = self.build_model(config)
         self.ema_model = copy.deepcopy(self.model).requires_grad_(False) if config.use_ema else None
+        if config.compile_model:
+            # Each part in place (nn.Module.compile): the state dict keeps its keys, so checkpoints do not change.
+            for part in self.model.children():
+                part.compile()
         self.register_buffer("ema_steps", torch.zeros((), dtype=torch.long))
         self.noise_scheduler = make_noise_scheduler(config)
         self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
