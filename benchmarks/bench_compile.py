@@ -3,8 +3,8 @@
 The policy section of a shipped config (``--config``, e.g. configs/argg_nutassemblysquare.json) is built twice
 through LeRobot's factories, eager and compiled, from the same seed; both train on the same pre-processed batches
 (forward + backward + optimizer + ``update()``, under bfloat16 autocast when the config has ``use_amp``), after an
-untimed warm-up that holds the compilation. Then blocks of those batches alternate between the two, so a drift of
-the machine's speed hits both alike. Printed: seconds per step of each block, the medians, and their ratio.
+untimed warm-up that holds the compilation. Then blocks of those batches alternate between the two (ABBA), so a drift
+of the machine's speed hits both alike. Printed: seconds per step of each block, the medians, and their ratio.
 
     python benchmarks/bench_compile.py --dataset-root DIR --repo-id local/nutassemblysquare \\
         --config configs/argg_nutassemblysquare.json [--episodes 4] [--reps 8] [--threads 2]
@@ -80,7 +80,7 @@ def main():
     )
     pre, _ = make_pre_post_processors(variants["eager"], dataset_stats=meta.stats)
     loader = torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=True)
-    batches = [pre(batch) for batch, _ in zip(loader, range(args.batches))]
+    batches = [pre(batch) for _, batch in zip(range(args.batches), loader)]
     if len(batches) < args.batches:
         raise SystemExit(f"{args.episodes} episodes give only {len(batches)} full batches: raise --episodes")
 
@@ -90,8 +90,9 @@ def main():
             step(batch)
         print(f"{name}: 3 warm-up steps (compilation included) in {time.perf_counter() - start:.1f} s")
     times = {name: [] for name in variants}
-    for _ in range(args.reps):
-        for name, step in steps.items():
+    for rep in range(args.reps):
+        order = list(steps.items()) if rep % 2 == 0 else list(steps.items())[::-1]  # ABBA: no first-mover bias
+        for name, step in order:
             start = time.perf_counter()
             for batch in batches:
                 step(batch)

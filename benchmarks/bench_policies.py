@@ -42,6 +42,7 @@ import lerobot_graphdiff  # noqa: F401  (registers the graph policies)
 from lerobot_graphdiff.evaluation.latency import chunk_latency_ms
 from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
+from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 from lerobot_graphdiff.training.cached_dataset import cache_in_memory
 
@@ -208,7 +209,7 @@ def main():
         name = "argg-parallel" + (f"-loss{args.argg_loss_steps}" if args.argg_loss_steps else "")
         configs[name] = shipped_config(ARGGConfig, "argg", parallel_robots=True, loss_steps=args.argg_loss_steps)
     if args.compile:
-        graph = {name: config for name, config in configs.items() if hasattr(config, "compile_model")}
+        graph = {name: config for name, config in configs.items() if isinstance(config, GraphPolicyConfig)}
         configs.update({f"{name}-compiled": replace(config, compile_model=True) for name, config in graph.items()})
     results = {name: bench(name, config, meta, args) for name, config in configs.items()}
 

@@ -104,8 +104,8 @@ class GraphPolicyConfig(PreTrainedConfig):
     min_normalization_range: float = 0.1
 
     # torch.compile of the trained network's parts (LeRobot diffusion's ``compile_model``): the first steps pay for
-    # compilation (~20 s on 2 CPU cores), each later training step is cheaper (docs/results.md). The EMA weights,
-    # which evaluation uses, stay eager.
+    # compilation (~20 s on 2 CPU cores), each later training step is cheaper (docs/performance.md). The EMA weights,
+    # which evaluation uses when ``use_ema``, stay eager.
     compile_model: bool = False
 
     # Training presets.

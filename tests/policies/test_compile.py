@@ -29,7 +29,9 @@ def _loss_and_grads(policy, batch):
     [GraphDDPMConfig(**TINY, denoiser_layers=1), ARGGConfig(**TINY, loss_steps=2)],
     ids=["graphddpm", "argg"],
 )
-def test_a_compiled_network_trains_as_the_eager_one(config, lift_random_dataset, build_policy, training_batch):
+def test_a_compiled_network_trains_as_the_eager_one(
+    config, lift_random_dataset, build_policy, training_batch, tmp_path
+):
     torch.manual_seed(0)
     eager, pre, _ = build_policy(copy.deepcopy(config), lift_random_dataset)
     compiled_config = copy.deepcopy(config)
@@ -50,4 +52,10 @@ def test_a_compiled_network_trains_as_the_eager_one(config, lift_random_dataset,
     assert compiled_grads.keys() == eager_grads.keys()
     for name, grad in eager_grads.items():
         torch.testing.assert_close(compiled_grads[name], grad, rtol=1e-3, atol=1e-5, msg=name)
+    assert all(part._compiled_call_impl is not None for part in compiled.model.children())
     assert all(part._compiled_call_impl is None for part in compiled.ema_model.modules())
+
+    compiled.save_pretrained(tmp_path)  # a compiled run's checkpoint loads into an eager policy, weight for weight
+    reloaded = type(eager).from_pretrained(tmp_path, config=eager.config)
+    for key, value in compiled.state_dict().items():
+        torch.testing.assert_close(reloaded.state_dict()[key], value, rtol=0, atol=0, msg=key)
