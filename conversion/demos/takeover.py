@@ -39,6 +39,9 @@ from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_task_env
 
 FIRST_EPISODE_SEED = 10**6  # the policy's episodes are seeded at or above this: the jobs evaluate seeds 1000 + i
 DEFAULT_WINDOW = (150, 450)  # Transport: from the hammer's grasp to the handover in a policy's episodes
+# A takeover succeeds far less often than an expert demo (the policy's states are harder to finish from): 60 of 178
+# attempts (34 %) of the first Transport checkpoint, ~29 % of the second, whose run gave up at 3 per demo.
+TAKEOVER_ATTEMPTS_PER_DEMO = 6
 
 
 class _TakeoverRunner:
@@ -113,8 +116,8 @@ def generate_takeover_demos(
     holds the expert's demos and the takeovers. The takeovers get robomimic's 90/10 split among themselves.
 
     Attempt ``k`` depends on ``(seed, k)`` only, so a file is the same for any number of ``workers``. Raises
-    RuntimeError, writing nothing, when fewer than ``num_demos`` of ``max_attempts`` (default ``3 * num_demos + 10``)
-    attempts succeed.
+    RuntimeError, writing nothing, when fewer than ``num_demos`` of ``max_attempts`` (default
+    ``TAKEOVER_ATTEMPTS_PER_DEMO * num_demos + 10``) attempts succeed.
     """
     import robosuite
 
@@ -133,7 +136,7 @@ def generate_takeover_demos(
         raise FileNotFoundError(f"checkpoint {checkpoint} is not a directory (a pretrained_model folder)")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    max_attempts = max_attempts if max_attempts is not None else 3 * num_demos + 10
+    max_attempts = max_attempts if max_attempts is not None else TAKEOVER_ATTEMPTS_PER_DEMO * num_demos + 10
     env_args = make_env_args(task, robosuite.__version__, base_env_kwargs(task, OSC_POSE))
     runner = functools.partial(_TakeoverRunner, task, str(checkpoint), seed, tuple(window))
     hint = f"{task}: the expert took over successfully in only {{kept}} of {{attempts}} attempts (wanted {num_demos}); "
