@@ -163,7 +163,16 @@ def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
     use_ddim(policy, 10)
     ddim_ms = chunk_latency_ms(policy, single, args.chunks)
     return Result(
-        name, params, model_rate, end_to_end, data_s / args.steps, in_memory, cache_s, ddim_ms, default_ms, default_steps
+        name,
+        params,
+        model_rate,
+        end_to_end,
+        data_s / args.steps,
+        in_memory,
+        cache_s,
+        ddim_ms,
+        default_ms,
+        default_steps,
     )
 
 
