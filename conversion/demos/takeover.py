@@ -40,7 +40,7 @@ from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_task_env
 FIRST_EPISODE_SEED = 10**6  # the policy's episodes are seeded at or above this: the jobs evaluate seeds 1000 + i
 DEFAULT_WINDOW = (150, 450)  # Transport: from the hammer's grasp to the handover in a policy's episodes
 # A takeover succeeds far less often than an expert demo (the policy's states are harder to finish from): 60 of 178
-# attempts (34 %) of the first Transport checkpoint, ~29 % of the second, whose run gave up at 3 per demo.
+# attempts (34 %) of the first Transport checkpoint, 60 of 193 (31 %) of the second, past the old 3 per demo + 10.
 TAKEOVER_ATTEMPTS_PER_DEMO = 6
 
 
