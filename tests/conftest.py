@@ -42,6 +42,9 @@ TINY_POLICY_FLAGS = {
     ),
 }
 GRAPH_POLICIES = tuple(TINY_POLICY_FLAGS)
+# Generation seeds whose first attempts the scripted experts succeed in, for tests that generate a demo or two:
+# seed 0's first two TwoArmTransport attempts fail, each after the expert's 1200 steps (~70 s of a test's time).
+FAST_DEMO_SEEDS = {"Lift": 0, "NutAssemblySquare": 0, "TwoArmTransport": 1}
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,12 @@ def lift_dataset(tmp_path_factory, lift_demo_file) -> ConvertedDataset:
     root = tmp_path_factory.mktemp("datasets") / "lift"
     report = convert_robomimic_file(lift_demo_file, root, repo_id="local/lift_test", progress=False)
     return ConvertedDataset(root=Path(report.output), repo_id=report.repo_id, source=lift_demo_file)
+
+
+@pytest.fixture(scope="session")
+def fast_demo_seed():
+    """function(task) -> a generation seed whose first attempts succeed (:data:`FAST_DEMO_SEEDS`)."""
+    return FAST_DEMO_SEEDS.__getitem__
 
 
 @pytest.fixture(scope="session")

@@ -69,6 +69,17 @@ DEMO_STYLE = "ph"
 # are the same for any number of workers.
 _CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 DATA_WORKERS = max(1, min(4, _CORES))
+# A worker process costs ~10 s to start (it imports LeRobot and builds a sim), more than one demo takes, and the
+# attempts still in flight when a generation has its demos are waited for: small stages run in this process.
+MIN_ITEMS_PER_WORKER = 10
+
+
+def data_workers(items: int) -> int:
+    """Worker processes for a data stage of ``items`` demos or episodes: :data:`DATA_WORKERS`, fewer when there
+    are less than :data:`MIN_ITEMS_PER_WORKER` items for each."""
+    return max(1, min(DATA_WORKERS, items // MIN_ITEMS_PER_WORKER))
+
+
 # The code each data stage runs: a change in it (or a new version of these libraries) makes a rerun rebuild the
 # stage. The demos come from conversion/demos/ (the scripted experts, with the rotation helpers they import, and
 # the robomimic writer) and the layout's key names; the dataset from all of conversion/.
@@ -289,8 +300,8 @@ def _worth_showing(line: str) -> bool:
     return any(k in line for k in keys)
 
 
-def generate_demo_file(task: str, num_demos: int, out: Path) -> tuple[GenerationReport, bool]:
-    """``num_demos`` scripted demos (seed :data:`DEMO_SEED`) in robomimic's layout at ``out/demos/<task>_ph.hdf5``,
+def generate_demo_file(task: str, num_demos: int, out: Path, seed: int = DEMO_SEED) -> tuple[GenerationReport, bool]:
+    """``num_demos`` scripted demos (generation seed ``seed``) in robomimic's layout at ``out/demos/<task>_ph.hdf5``,
     reused from an earlier run of the job in ``out`` with the same task, number of demos and seed; returns
     ``(report, reused)``."""
     from conversion.demos.generate_demos import GenerationReport, generate_demos
@@ -298,13 +309,13 @@ def generate_demo_file(task: str, num_demos: int, out: Path) -> tuple[Generation
     target = out / "demos" / f"{task.lower()}_{DEMO_STYLE}.hdf5"
 
     def build(partial: Path) -> dict:
-        report = generate_demos(task, num_demos, partial, seed=DEMO_SEED, style=DEMO_STYLE, workers=DATA_WORKERS)
+        report = generate_demos(task, num_demos, partial, seed=seed, style=DEMO_STYLE, workers=data_workers(num_demos))
         return {**asdict(report), "output": str(target)}
 
     def decode(result: dict) -> GenerationReport:
         return GenerationReport(**{**result, "output": Path(result["output"])})
 
-    inputs = {"task": task, "num_demos": num_demos, "seed": DEMO_SEED, "style": DEMO_STYLE}
+    inputs = {"task": task, "num_demos": num_demos, "seed": seed, "style": DEMO_STYLE}
     inputs["code"] = data_code(DEMO_CODE)
     return reuse_or_build(out, "demos", target, inputs, build, decode)
 
@@ -325,7 +336,7 @@ def convert_demos(generation: GenerationReport, out: Path) -> tuple[PreparedData
             partial,
             repo_id=repo_id,
             verify=True,
-            workers=DATA_WORKERS,
+            workers=data_workers(min(VERIFY_EPISODES, generation.num_demos)),
             verify_episodes=VERIFY_EPISODES,
         )
         return {**asdict(report), "output": str(dataset_root)}
@@ -366,11 +377,11 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def prepare_data(task: str, num_demos: int, out: Path, num_stages: int = 4) -> PreparedData:
+def prepare_data(task: str, num_demos: int, out: Path, num_stages: int = 4, demo_seed: int = DEMO_SEED) -> PreparedData:
     """Both data stages in the job directory ``out`` (each reused where its inputs did not change), printing what
-    each produced as stages 1 and 2 of ``num_stages``."""
-    print(f"[1/{num_stages}] {num_demos} scripted {task} demos", flush=True)
-    generation, reused = generate_demo_file(task, num_demos, out)
+    each produced as stages 1 and 2 of ``num_stages``; the demos are generated with seed ``demo_seed``."""
+    print(f"[1/{num_stages}] {num_demos} scripted {task} demos (seed {demo_seed})", flush=True)
+    generation, reused = generate_demo_file(task, num_demos, out, seed=demo_seed)
     if reused:
         print(f"  reused {generation.output} (an earlier run made it with the same task, demos and seed)", flush=True)
     else:
@@ -685,13 +696,15 @@ def run_main_job(
     episodes: int,
     seed: int,
     train_seed: int | None = None,
+    demo_seed: int = DEMO_SEED,
 ) -> MainJobResult:
     """The four stages in the job directory ``out`` (opened by
     :func:`~lerobot_graphdiff.pipelines.job_dirs.open_job_dir`), each printed as it starts: the data
     (:func:`prepare_data`), ``policy`` trained with ``config`` for ``steps`` steps (:func:`train_stage`, with
     training seed ``train_seed``, default the config's), evaluated on ``episodes`` episodes of each of
-    :data:`EVAL_DISTRIBUTIONS` (eval seed ``seed``), and its chunk latency."""
-    data = prepare_data(task, num_demos, out)
+    :data:`EVAL_DISTRIBUTIONS` (eval seed ``seed``), and its chunk latency. The demos are generated with seed
+    ``demo_seed``."""
+    data = prepare_data(task, num_demos, out, demo_seed=demo_seed)
 
     print(f"[3/4] training {POLICIES[policy]} for {steps} steps (log: {training_log(out)})", flush=True)
     checkpoint, training = train_stage(

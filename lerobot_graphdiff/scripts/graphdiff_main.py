@@ -30,8 +30,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--train-steps", type=int, default=None, help="default: the config's steps")
     parser.add_argument("--num-demos", type=int, default=None, help=main_job.FULL.demos_help())
     parser.add_argument("--eval-episodes", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
+    parser.add_argument("--seed", type=int, default=1000, help="eval seed")
     parser.add_argument("--train-seed", type=int, default=None, help="training seed (default: the config's seed)")
+    parser.add_argument(
+        "--demo-seed", type=int, default=main_job.DEMO_SEED, help="seed of the scripted demos (default: %(default)s)"
+    )
     parser.add_argument(
         "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
     )
@@ -76,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         episodes=episodes,
         seed=args.seed,
         train_seed=args.train_seed,
+        demo_seed=args.demo_seed,
     )
 
     data, results = job.data, job.results

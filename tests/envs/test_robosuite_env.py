@@ -104,7 +104,7 @@ def test_observation_equals_converter_output(env, dataset, episodes, lift_demo_f
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["NutAssemblySquare", "TwoArmTransport"])
-def test_observation_equals_converter_output_on_other_tasks(task, tmp_path):
+def test_observation_equals_converter_output_on_other_tasks(task, tmp_path, fast_demo_seed):
     """As above for the other tasks, on every 5th frame of one converted demo: Square's nut and peg nodes,
     Transport's two arms, its lid_handle geom node and the converter's sim reuse across the demo."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -114,7 +114,7 @@ def test_observation_equals_converter_output_on_other_tasks(task, tmp_path):
     from conversion.to_lerobot.convert import convert_robomimic_file
 
     demo_file = tmp_path / f"{task}.hdf5"
-    generate_demos(task, 1, demo_file, seed=0, progress=False)
+    generate_demos(task, 1, demo_file, seed=fast_demo_seed(task), progress=False)
     report = convert_robomimic_file(demo_file, tmp_path / "dataset", repo_id=f"local/{task.lower()}", progress=False)
     dataset = LeRobotDataset(report.repo_id, root=report.output)
     spec = get_task_spec(task)

@@ -16,12 +16,15 @@ from lerobot_graphdiff.pipelines import main_job
 from lerobot_graphdiff.pipelines.compare import training_clock
 from lerobot_graphdiff.pipelines.job_dirs import open_job_dir, record_path
 from lerobot_graphdiff.pipelines.main_job import (
+    DATA_WORKERS,
     FULL,
+    MIN_ITEMS_PER_WORKER,
     QUICK,
     RESUMED_AT,
     PreparedData,
     choose_config,
     count_unstable_episodes,
+    data_workers,
     default_config,
     evaluate_policy,
     prepare_data,
@@ -110,6 +113,12 @@ UNSTABLE_LOG = (
     "WARNING 2026-12-12 07:50:31 suite_env.py:238 Lift: simulation unstable at step 17 (MuJoCo reported a "
     "non-finite or huge qpos/qvel/qacc/ctrl): episode ends as a failure\n"
 )
+
+
+def test_small_data_stages_run_in_this_process():
+    assert data_workers(2) == data_workers(MIN_ITEMS_PER_WORKER - 1) == 1
+    assert data_workers(2 * MIN_ITEMS_PER_WORKER) == min(2, DATA_WORKERS)
+    assert data_workers(800) == DATA_WORKERS
 
 
 def test_count_unstable_episodes_counts_the_envs_warnings():

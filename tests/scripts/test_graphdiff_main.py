@@ -121,7 +121,7 @@ def test_a_job_generates_its_tasks_demo_count_unless_told(
     """Square's default is its measured 800 demos, the others' 200, in both commands and in their --help."""
     seen = {}
 
-    def record_and_stop(task, num_demos, out, num_stages=4):
+    def record_and_stop(task, num_demos, out, num_stages=4, demo_seed=main_job.DEMO_SEED):
         seen["num_demos"] = num_demos
         raise _Stop
 
@@ -132,3 +132,17 @@ def test_a_job_generates_its_tasks_demo_count_unless_told(
     with pytest.raises(SystemExit):
         script.main(["--help"])
     assert "default: 200; NutAssemblySquare: 800" in " ".join(capsys.readouterr().out.split())
+
+
+@pytest.mark.parametrize("options, seed", [([], main_job.DEMO_SEED), (["--demo-seed", "5"], 5)])
+def test_the_demo_seed_reaches_the_demo_stage(tmp_path, monkeypatch, options, seed):
+    seen = {}
+
+    def record_and_stop(task, num_demos, out, num_stages=4, demo_seed=None):
+        seen["demo_seed"] = demo_seed
+        raise _Stop
+
+    monkeypatch.setattr(main_job, "prepare_data", record_and_stop)
+    with pytest.raises(_Stop):
+        graphdiff_main.main(["--quick", "--policy", "argg", "--output-dir", str(tmp_path / "job"), *options])
+    assert seen["demo_seed"] == seed

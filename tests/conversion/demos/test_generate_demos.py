@@ -35,7 +35,8 @@ GENERATED = {
     "lift_mh": ("Lift", 3, 1, "mh", None),
     "square_mh": ("NutAssemblySquare", 2, 0, "mh", None),
     "square_pushed": ("NutAssemblySquare", 2, 0, "ph", 1.0),  # every demo recorded from a push on
-    "transport_ph": ("TwoArmTransport", 1, 0, "ph", None),  # ~550 steps: one demo only
+    # ~550 steps: one demo only, of seed 1 (seed 0's first two attempts fail: FAST_DEMO_SEEDS in conftest.py)
+    "transport_ph": ("TwoArmTransport", 1, 1, "ph", None),
 }
 
 

@@ -114,13 +114,13 @@ def test_resume_refuses_a_state_past_the_handover_and_needs_the_first_plan(osc_e
 
 
 @pytest.fixture(scope="module")
-def transport_checkpoint(tmp_path_factory, tiny_policy_flags) -> tuple[Path, Path]:
+def transport_checkpoint(tmp_path_factory, tiny_policy_flags, fast_demo_seed) -> tuple[Path, Path]:
     """(base demo file of 2 expert demos, an ARGG checkpoint trained 2 steps on them by graphdiff-train)."""
     from conversion.to_lerobot.convert import convert_robomimic_file
 
     root = tmp_path_factory.mktemp("takeover")
     base = root / "transport_ph.hdf5"
-    generate_demos(TASK, 2, base, seed=0, progress=False)
+    generate_demos(TASK, 2, base, seed=fast_demo_seed(TASK), progress=False)
     report = convert_robomimic_file(base, root / "dataset", repo_id="local/transport_test", progress=False)
     cmd = [
         str(Path(sys.executable).with_name("graphdiff-train")),

@@ -10,7 +10,7 @@ from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
 from lerobot_graphdiff.policies.argg.modeling_argg import ARGGPolicy
 
 
-def _trained(toy, head: str) -> ARGGPolicy:
+def _trained(toy, head: str, steps: int) -> ARGGPolicy:
     torch.manual_seed(0)
     config = ARGGConfig(
         head=head,
@@ -29,13 +29,13 @@ def _trained(toy, head: str) -> ARGGPolicy:
         push_to_hub=False,
     )
     policy = ARGGPolicy(toy.configure(config))
-    toy.train(policy, steps=400, lr=1e-3)
+    toy.train(policy, steps=steps, lr=1e-3)
     return policy
 
 
 def test_diffusion_head_samples_both_modes_coherently(two_mode_toy):
     toy = two_mode_toy
-    samples = toy.sample(_trained(toy, "diffusion"))
+    samples = toy.sample(_trained(toy, "diffusion", steps=400))
     first_joint = samples[..., 0].mean(1)
     near_plus, near_minus, near_zero = toy.fractions(first_joint)
     report = f"joint 1: near + {near_plus:.2f}, near - {near_minus:.2f}, near 0 {near_zero:.2f}"
@@ -51,7 +51,7 @@ def test_diffusion_head_samples_both_modes_coherently(two_mode_toy):
 def test_deterministic_head_collapses_onto_the_average(two_mode_toy):
     """What the thesis reports for its ARGG (multimodality metrics trivially zero): one trajectory, the mean."""
     toy = two_mode_toy
-    samples = toy.sample(_trained(toy, "deterministic"))
+    samples = toy.sample(_trained(toy, "deterministic", steps=250))  # at 100 steps still 0.22 from the mean
     per_sample = samples.mean(dim=1)  # (samples, A)
     assert torch.allclose(per_sample, per_sample[:1].expand_as(per_sample))  # no sample differs from another
     assert per_sample.abs().max() < 0.2, per_sample[0]

@@ -29,7 +29,8 @@ def test_two_action_modes_are_both_sampled(two_mode_toy, edge_directions):
         edge_directions=edge_directions,
     )
     policy = GraphDDPMPolicy(toy.configure(config))
-    toy.train(policy, steps=1500, lr=config.optimizer_lr)  # direction-aware messages need ~1000 steps more
+    # direction-aware messages need ~1000 steps more (at 1000: 17 % of the samples between the modes)
+    toy.train(policy, steps=1500 if edge_directions else 500, lr=config.optimizer_lr)
     samples = toy.sample(policy)
     per_sample = samples[..., :7].mean(dim=(1, 2))  # mean arm-joint velocity of each sampled chunk
     near_plus, near_minus, near_zero = toy.fractions(per_sample)
