@@ -119,13 +119,7 @@ def test_a_job_generates_its_tasks_demo_count_unless_told(
     tmp_path, monkeypatch, capsys, script, pipeline, task, options, demos
 ):
     """Square's default is its measured 800 demos, the others' 200, in both commands and in their --help."""
-    seen = {}
-
-    def record_and_stop(task, num_demos, out, num_stages=4, demo_seed=main_job.DEMO_SEED):
-        seen["num_demos"] = num_demos
-        raise _Stop
-
-    monkeypatch.setattr(pipeline, "prepare_data", record_and_stop)
+    seen = _stop_at_prepare_data(monkeypatch, pipeline)
     with pytest.raises(_Stop):
         script.main(["--task", task, "--policy", "argg", "--output-dir", str(tmp_path / "job"), *options])
     assert seen["num_demos"] == demos
@@ -136,13 +130,20 @@ def test_a_job_generates_its_tasks_demo_count_unless_told(
 
 @pytest.mark.parametrize("options, seed", [([], main_job.DEMO_SEED), (["--demo-seed", "5"], 5)])
 def test_the_demo_seed_reaches_the_demo_stage(tmp_path, monkeypatch, options, seed):
-    seen = {}
-
-    def record_and_stop(task, num_demos, out, num_stages=4, demo_seed=None):
-        seen["demo_seed"] = demo_seed
-        raise _Stop
-
-    monkeypatch.setattr(main_job, "prepare_data", record_and_stop)
+    seen = _stop_at_prepare_data(monkeypatch, main_job)
     with pytest.raises(_Stop):
         graphdiff_main.main(["--quick", "--policy", "argg", "--output-dir", str(tmp_path / "job"), *options])
     assert seen["demo_seed"] == seed
+
+
+def _stop_at_prepare_data(monkeypatch, pipeline) -> dict:
+    """Makes ``pipeline.prepare_data`` record its demo count and keyword arguments in the dict returned, then
+    stop the job with :class:`_Stop`."""
+    seen = {}
+
+    def record_and_stop(task, num_demos, out, **kwargs):
+        seen.update(num_demos=num_demos, **kwargs)
+        raise _Stop
+
+    monkeypatch.setattr(pipeline, "prepare_data", record_and_stop)
+    return seen
