@@ -57,7 +57,9 @@ def test_a_wheel_installed_elsewhere_runs_the_quick_job_and_the_converter(tmp_pa
     for name in _run(["git", "ls-files"], cwd=REPO).splitlines():
         (source / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(REPO / name, source / name)
-    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", wheel_dir, source])
+    _run(
+        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", wheel_dir, source]
+    )
     (wheel,) = wheel_dir.glob("lerobot_policy_graphdiff-*.whl")
     _run([sys.executable, "-m", "venv", "--without-pip", fresh])
     python = fresh / "bin" / "python"
@@ -70,7 +72,9 @@ def test_a_wheel_installed_elsewhere_runs_the_quick_job_and_the_converter(tmp_pa
     assert all(Path(path).is_relative_to(site_packages) for path in where.split()), where
 
     job = elsewhere / "job"
-    out = _run([fresh / "bin" / "graphdiff-main", "--quick", "--policy", "graphddpm", "--output-dir", job], cwd=elsewhere)
+    out = _run(
+        [fresh / "bin" / "graphdiff-main", "--quick", "--policy", "graphddpm", "--output-dir", job], cwd=elsewhere
+    )
     check_quick_job(out, job, "graphddpm", fresh / "bin")
     train_command = (job / "logs" / "train.log").read_text().splitlines()[0]
     installed_config = fresh / "share" / "lerobot_graphdiff" / "configs" / "graphddpm_lift.json"
@@ -84,6 +88,8 @@ def test_a_wheel_installed_elsewhere_runs_the_quick_job_and_the_converter(tmp_pa
 
 
 def _run(cmd: list, cwd: Path | None = None) -> str:
-    proc = subprocess.run([str(part) for part in cmd], capture_output=True, text=True, timeout=900, cwd=cwd, check=False)
+    proc = subprocess.run(
+        [str(part) for part in cmd], capture_output=True, text=True, timeout=900, cwd=cwd, check=False
+    )
     assert proc.returncode == 0, f"{cmd}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc.stdout

@@ -130,7 +130,15 @@ def evaluate_trajectory_metrics(
 
 
 def score_policy(
-    policy, pre, post, root: Path, repo_id: str, episodes: list[int], num_samples: int = 8, stride: int = 10, seed: int = 0
+    policy,
+    pre,
+    post,
+    root: Path,
+    repo_id: str,
+    episodes: list[int],
+    num_samples: int = 8,
+    stride: int = 10,
+    seed: int = 0,
 ) -> TrajectoryMetrics:
     """The metrics of ``policy`` (with its pre/postprocessor) on ``episodes``.
 

@@ -28,7 +28,11 @@ def plot_actions(episode: Episode) -> Figure:
     times = episode.times
     slices = episode.robot_action_slices()
     fig, axes = plt.subplots(
-        len(slices), 1, figsize=(SUBPLOT_SIZE[0], SUBPLOT_SIZE[1] * len(slices)), sharex=True, squeeze=False,
+        len(slices),
+        1,
+        figsize=(SUBPLOT_SIZE[0], SUBPLOT_SIZE[1] * len(slices)),
+        sharex=True,
+        squeeze=False,
         layout="constrained",  # keeps the legends placed right of the axes inside the figure
     )
     for r, (ax, action_slice) in enumerate(zip(axes[:, 0], slices, strict=True)):

@@ -89,9 +89,7 @@ def _evaluate(policy, demo_file, n_episodes: int) -> dict:
     envs = make_env(config, n_envs=2)
     env = envs["Lift"][0]
     try:
-        info = eval_policy(
-            env, policy, _identity, _identity, _identity, _identity, n_episodes=n_episodes, start_seed=0
-        )
+        info = eval_policy(env, policy, _identity, _identity, _identity, _identity, n_episodes=n_episodes, start_seed=0)
     finally:
         env.close()
     return info

@@ -126,7 +126,11 @@ class TwoModeToy:
         for _ in range(steps):
             sign = torch.randint(0, 2, (batch_size, 1, 1)) * 2.0 - 1.0
             actions = (sign * self.MODE).expand(batch_size, self.horizon, self.spec.action_dim)
-            batch = {**observation, ACTION: actions, "action_is_pad": torch.zeros(batch_size, self.horizon, dtype=torch.bool)}
+            batch = {
+                **observation,
+                ACTION: actions,
+                "action_is_pad": torch.zeros(batch_size, self.horizon, dtype=torch.bool),
+            }
             loss, _ = policy.forward(batch)
             optimizer.zero_grad()
             loss.backward()

@@ -20,7 +20,9 @@ from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDD
 @pytest.mark.parametrize(
     ("horizon", "n_action_steps", "n_obs_steps", "expected"), [(16, 8, 2, 7), (16, 15, 2, 0), (8, 4, 1, 4)]
 )
-def test_drop_n_last_frames_is_derived_as_lerobot_diffusion(config_class, horizon, n_action_steps, n_obs_steps, expected):
+def test_drop_n_last_frames_is_derived_as_lerobot_diffusion(
+    config_class, horizon, n_action_steps, n_obs_steps, expected
+):
     config = config_class(horizon=horizon, n_action_steps=n_action_steps, n_obs_steps=n_obs_steps)
     assert config.drop_n_last_frames == expected
     assert config_class(horizon=16, n_action_steps=15, drop_n_last_frames=3).drop_n_last_frames == 3
@@ -38,7 +40,9 @@ def test_with_15_executed_actions_every_window_that_teaches_an_executed_action_i
     config = GraphDDPMConfig(horizon=16, n_action_steps=15, n_obs_steps=2)
     meta = lift_random_dataset.meta
     windowed = LeRobotDataset(
-        lift_random_dataset.repo_id, root=lift_random_dataset.root, delta_timestamps=resolve_delta_timestamps(config, meta)
+        lift_random_dataset.repo_id,
+        root=lift_random_dataset.root,
+        delta_timestamps=resolve_delta_timestamps(config, meta),
     )
     sampler = EpisodeAwareSampler(
         meta.episodes["dataset_from_index"],
@@ -73,7 +77,9 @@ def test_only_the_graph_columns_are_inputs(config_class, lift_random_dataset, bu
     policy, _, _ = build_policy(config, lift_random_dataset)
     assert OBS_STATE in lift_random_dataset.meta.features and OBS_ENV_STATE in lift_random_dataset.meta.features
     assert list(policy.config.input_features) == [OBS_NODE_FEATURES, OBS_NODE_POSITIONS]
-    used_types = {f.type.value for f in (*policy.config.input_features.values(), *policy.config.output_features.values())}
+    used_types = {
+        f.type.value for f in (*policy.config.input_features.values(), *policy.config.output_features.values())
+    }
     assert set(policy.config.normalization_mapping) == used_types
     policy.save_pretrained(tmp_path)
     saved = json.loads((tmp_path / "config.json").read_text())
@@ -81,7 +87,9 @@ def test_only_the_graph_columns_are_inputs(config_class, lift_random_dataset, bu
 
 
 @pytest.mark.parametrize("config_class", [GraphDDPMConfig, ARGGConfig])
-@pytest.mark.parametrize("offset, message", [(-1, "since then: 4: the square nut's node at its handle"), (1, "upgrade")])
+@pytest.mark.parametrize(
+    "offset, message", [(-1, "since then: 4: the square nut's node at its handle"), (1, "upgrade")]
+)
 def test_a_topology_of_another_version_is_refused_saying_what_changed(config_class, offset, message):
     topology = get_task_spec("NutAssemblySquare").to_dict()
     config_class(graph_topology=topology)  # the current version builds
