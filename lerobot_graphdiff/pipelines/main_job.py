@@ -62,6 +62,7 @@ if TYPE_CHECKING:
 # Found from this file, not the current directory: the repository's configs/, or the installed copy.
 CONFIG_DIR = config_dir()
 POLICIES = {"graphddpm": "GraphDDPM", "argg": "ARGG"}  # --policy -> the name the job prints
+DEFAULT_POLICY = "argg"  # the policy with a tuned config for every task (docs/results.md)
 FALLBACK_TASK = "Lift"  # every policy has a Lift config; other tasks use it until they have their own
 DEMO_SEED = 0
 DEMO_STYLE = "ph"

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from lerobot_graphdiff.pipelines.compare import COMPARE_TASKS, format_table, run_comparison
-from lerobot_graphdiff.pipelines.main_job import FULL, POLICIES, QUICK
+from lerobot_graphdiff.pipelines.main_job import DEFAULT_POLICY, FULL, POLICIES, QUICK
 from lerobot_graphdiff.scripts.graphdiff_main import open_output_dir, resolve_config
 
 
@@ -21,7 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-compare", description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="Lift", choices=COMPARE_TASKS)
     parser.add_argument(
-        "--policy", choices=tuple(POLICIES), default="graphddpm", help="the graph policy diffusion is compared with"
+        "--policy", choices=tuple(POLICIES), default=DEFAULT_POLICY, help="the graph policy diffusion is compared with"
     )
     parser.add_argument("--output-dir", type=Path, default=None, help="default: outputs/compare/<task>_<policy>")
     parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes; the numbers mean nothing")
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config",
         type=Path,
         default=None,
-        help="the graph policy's train config (default: configs/<policy>_<task>.json)",
+        help="the graph policy's train config (default: configs/<policy>_<task lower-case>.json)",
     )
     parser.add_argument(
         "--train-steps",

@@ -21,11 +21,14 @@ from lerobot_graphdiff.pipelines.job_dirs import JobDirError, open_job_dir
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-main", description=__doc__.split("\n\n")[0])
     parser.add_argument("--output-dir", type=Path, default=Path("outputs/main"))
-    parser.add_argument("--policy", choices=tuple(main_job.POLICIES), default="graphddpm")
+    parser.add_argument("--policy", choices=tuple(main_job.POLICIES), default=main_job.DEFAULT_POLICY)
     parser.add_argument("--task", choices=TASKS, default="Lift")
     parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes (seconds, not minutes)")
     parser.add_argument(
-        "--config", type=Path, default=None, help="lerobot-train JSON config (default: configs/<policy>_<task>.json)"
+        "--config",
+        type=Path,
+        default=None,
+        help="lerobot-train JSON config (default: configs/<policy>_<task lower-case>.json)",
     )
     parser.add_argument("--train-steps", type=int, default=None, help="default: the config's steps")
     parser.add_argument("--num-demos", type=int, default=None, help=main_job.FULL.demos_help())

@@ -78,9 +78,10 @@ def captured_training(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "argv, config, name",
     [
-        ([], "graphddpm_lift.json", "GraphDDPM"),
-        (["--task", "NutAssemblySquare"], "graphddpm_lift.json", "GraphDDPM"),
-        (["--policy", "argg"], "argg_lift.json", "ARGG"),
+        ([], "argg_lift.json", "ARGG"),
+        (["--task", "NutAssemblySquare"], "argg_lift.json", "ARGG"),
+        (["--policy", "graphddpm"], "graphddpm_lift.json", "GraphDDPM"),
+        (["--policy", "graphddpm", "--task", "NutAssemblySquare"], "graphddpm_lift.json", "GraphDDPM"),
         (["--policy", "argg", "--task", "TwoArmTransport"], "argg_lift.json", "ARGG"),
     ],
 )
