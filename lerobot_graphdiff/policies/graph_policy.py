@@ -37,7 +37,9 @@ def ensure_topology(config: GraphPolicyConfig, dataset_meta=None) -> None:
 
 def weighted_mse(prediction: Tensor, target: Tensor, weight: Tensor, reduction: str = "mean") -> Tensor:
     """Mean squared error weighted by ``weight`` (same shape; 0 leaves an entry out): one value, or one per sample
-    with ``reduction="none"``."""
+    with ``reduction="none"``. Computed in float32 whatever the inputs' dtypes: under float16 autocast (``use_amp``
+    on a GPU) a float16 sum of the weights overflows from ~65k entries, a batch of a few hundred windows."""
+    prediction, target, weight = prediction.float(), target.float(), weight.float()
     squared_error = (prediction - target).pow(2) * weight
     if reduction == "none":
         return squared_error.flatten(1).sum(1) / weight.flatten(1).sum(1).clamp(min=1e-6)

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
+from lerobot_graphdiff.policies.graph_policy import weighted_mse
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 
 TINY = dict(hidden_dim=32, encoder_layers=1, horizon=8, n_action_steps=4, n_obs_steps=2, num_train_timesteps=10,
@@ -40,3 +41,16 @@ def test_the_reverse_chain_stays_float32_under_bfloat16_autocast(
         actions = policy.predict_action_chunk(batch)
     assert seen and all(dtypes == (torch.float32, torch.float32) for dtypes in seen), seen
     assert actions.dtype == torch.float32
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_the_loss_of_a_large_half_precision_batch_is_finite_and_exact(dtype):
+    """What autocast hands the loss on a GPU: half-precision predictions and weights, more entries than float16
+    can count (65504)."""
+    prediction = torch.full((1024, 9, 16), 0.5, dtype=dtype)
+    target = torch.zeros(1024, 9, 16)
+    weight = torch.ones(1024, 9, 16, dtype=dtype)
+    weight[:, :, -1] = 0
+    assert weight.sum().isinf() or dtype == torch.bfloat16  # the overflow the loss must not inherit
+    assert weighted_mse(prediction, target, weight).item() == pytest.approx(0.25)
+    assert weighted_mse(prediction, target, weight, reduction="none").tolist() == pytest.approx([0.25] * 1024)
