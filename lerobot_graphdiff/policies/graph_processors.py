@@ -153,14 +153,20 @@ class GraphObservationProcessorStep(ObservationProcessorStep):
         return features
 
 
+# The (low, high) pairs of LeRobot's range normalisations: MIN_MAX, QUANTILES, QUANTILE10.
+RANGE_STATS = (("min", "max"), ("q01", "q99"), ("q10", "q90"))
+
+
 def floor_stats_range(stats: dict, min_range: float) -> dict:
-    """Copy of one key's stats with (max - min) widened to at least ``min_range`` about its centre (and std
-    floored at min_range / 2), so that near-constant entries are not blown up by min-max / mean-std scaling."""
+    """Copy of one key's stats with each range (:data:`RANGE_STATS`: max - min, q99 - q01, q90 - q10) widened to
+    at least ``min_range`` about its centre (and std floored at min_range / 2), so that near-constant entries are not
+    blown up by whichever normalisation mode the config picks."""
     out = dict(stats)
-    if "min" in stats and "max" in stats:
-        low, high = np.asarray(stats["min"], dtype=np.float64), np.asarray(stats["max"], dtype=np.float64)
-        centre, half = (low + high) / 2, np.maximum((high - low) / 2, min_range / 2)
-        out["min"], out["max"] = (centre - half).astype(np.float32), (centre + half).astype(np.float32)
+    for low_key, high_key in RANGE_STATS:
+        if low_key in stats and high_key in stats:
+            low, high = np.asarray(stats[low_key], dtype=np.float64), np.asarray(stats[high_key], dtype=np.float64)
+            centre, half = (low + high) / 2, np.maximum((high - low) / 2, min_range / 2)
+            out[low_key], out[high_key] = (centre - half).astype(np.float32), (centre + half).astype(np.float32)
     if "std" in stats:
         out["std"] = np.maximum(np.asarray(stats["std"], dtype=np.float64), min_range / 2).astype(np.float32)
     return out

@@ -53,6 +53,14 @@ def test_stats_floor_widens_only_near_constant_entries():
     np.testing.assert_allclose(out["std"], [0.5, 0.05])
 
 
+@pytest.mark.parametrize("low, high", [("q01", "q99"), ("q10", "q90")])
+def test_stats_floor_widens_the_quantile_ranges_too(low, high):
+    """QUANTILES / QUANTILE10 normalisation divides by these ranges, as MIN_MAX divides by max - min."""
+    out = floor_stats_range({low: np.array([-1.0, 2.0]), high: np.array([1.0, 2.0])}, 0.1)
+    np.testing.assert_allclose(out[low], [-1.0, 1.95], rtol=1e-6)
+    np.testing.assert_allclose(out[high], [1.0, 2.05], rtol=1e-6)
+
+
 def test_standardized_positions_use_each_nodes_own_statistics():
     stats = {
         "mean": np.array([[1.0, 1.0, 0.0], [1.5, 1.0, 0.2], [1.2, 0.8, 0.0]]),  # (N, 3): base, joint, cube
