@@ -244,7 +244,6 @@ class ARGGPolicy(GraphPolicy):
             prediction, target = self._denoising_prediction(readout, target, known)
         weight = ~is_pad if known is None else ~is_pad & ~known  # (B, H)
         weight = weight.unsqueeze(1) * model.topology.node_weight[scored].view(1, -1, 1)  # (B, M, H)
-        weight = weight.to(prediction.dtype)
         return weighted_mse(prediction, target, weight, reduction), {}
 
     def scored_steps(self, device: torch.device) -> Tensor:

@@ -133,7 +133,7 @@ class GraphDDPMPolicy(GraphPolicy):
         prediction = model.predict(noisy, timesteps, model.encoder(batch, topology, graph), graph)
         target = noise if self.config.prediction_type == "epsilon" else actions
         mask = ~is_pad if known is None else ~is_pad & ~known
-        mask = mask.unsqueeze(-1).to(prediction.dtype).expand_as(prediction)
+        mask = mask.unsqueeze(-1).float().expand_as(prediction)
         return weighted_mse(prediction, target, mask, reduction), {}
 
     def sample(
