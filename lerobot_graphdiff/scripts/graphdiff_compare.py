@@ -19,7 +19,7 @@ from lerobot_graphdiff.scripts.graphdiff_main import open_output_dir, resolve_co
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-compare", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--task", default="Lift", choices=COMPARE_TASKS)
+    parser.add_argument("--task", default="Lift", choices=COMPARE_TASKS, help="robosuite task (default: %(default)s)")
     parser.add_argument(
         "--policy", choices=tuple(POLICIES), default=DEFAULT_POLICY, help="the graph policy diffusion is compared with"
     )
@@ -38,7 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="the graph policy's (and the equal-steps diffusion run's); default: the config's steps",
     )
     parser.add_argument("--num-demos", type=int, default=None, help=FULL.demos_help())
-    parser.add_argument("--eval-episodes", type=int, default=None)
+    parser.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=None,
+        help=f"episodes per evaluation (default: {FULL.eval_episodes}; --quick: {QUICK.eval_episodes})",
+    )
     parser.add_argument("--seed", type=int, default=1000, help="eval seed (demos use seed 0)")
     parser.add_argument(
         "--warmup-steps",

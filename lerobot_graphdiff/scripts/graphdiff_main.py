@@ -20,9 +20,19 @@ from lerobot_graphdiff.pipelines.job_dirs import JobDirError, open_job_dir
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-main", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--output-dir", type=Path, default=Path("outputs/main"))
-    parser.add_argument("--policy", choices=tuple(main_job.POLICIES), default=main_job.DEFAULT_POLICY)
-    parser.add_argument("--task", choices=TASKS, default="Lift")
+    parser.add_argument(
+        "--output-dir",
+        type=Path,
+        default=Path("outputs/main"),
+        help="the job's directory; a rerun reuses its finished stages (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--policy",
+        choices=tuple(main_job.POLICIES),
+        default=main_job.DEFAULT_POLICY,
+        help="policy to train (default: %(default)s)",
+    )
+    parser.add_argument("--task", choices=TASKS, default="Lift", help="robosuite task (default: %(default)s)")
     parser.add_argument("--quick", action="store_true", help="tiny smoke-test sizes (seconds, not minutes)")
     parser.add_argument(
         "--config",
@@ -32,8 +42,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--train-steps", type=int, default=None, help="default: the config's steps")
     parser.add_argument("--num-demos", type=int, default=None, help=main_job.FULL.demos_help())
-    parser.add_argument("--eval-episodes", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=1000, help="eval seed")
+    parser.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=None,
+        help=f"episodes per evaluation (default: {main_job.FULL.eval_episodes}; --quick: {main_job.QUICK.eval_episodes})",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=1000, help="seed of the first evaluation episode (default: %(default)s)"
+    )
     parser.add_argument("--train-seed", type=int, default=None, help="training seed (default: the config's seed)")
     parser.add_argument(
         "--demo-seed", type=int, default=main_job.DEMO_SEED, help="seed of the scripted demos (default: %(default)s)"

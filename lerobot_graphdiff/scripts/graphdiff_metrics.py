@@ -20,11 +20,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-metrics", description=trajectory_metrics.__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", required=True, type=Path, help="a pretrained_model directory")
     parser.add_argument("--root", required=True, type=Path, help="the graphdiff-convert dataset")
-    parser.add_argument("--repo-id", default=None)
+    parser.add_argument("--repo-id", default=None, help="dataset repo id (default local/<root name>)")
     parser.add_argument("--split", default="valid", help="robomimic mask whose episodes are evaluated")
-    parser.add_argument("--num-samples", type=int, default=8)
+    parser.add_argument(
+        "--num-samples", type=int, default=8, help="action chunks sampled per evaluated frame (default: %(default)s)"
+    )
     parser.add_argument("--stride", type=int, default=10, help="evaluate every N-th frame")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sampling noise (default: %(default)s)")
     parser.add_argument("--output", type=Path, default=None, help="also write the metrics as JSON")
     return parser
 

@@ -12,12 +12,12 @@ from lerobot_graphdiff.viz.action_plot import DPI, save_action_plot
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="graphdiff-plot-actions", description=__doc__.split("\n\n")[0])
     parser.add_argument("--root", type=Path, required=True, help="converted dataset directory")
     parser.add_argument("--episode", type=int, required=True, help="episode index")
     parser.add_argument("--output", type=Path, required=True, help="PNG file to write")
     parser.add_argument("--repo-id", default=None, help="dataset repo id (default local/<root name>)")
-    parser.add_argument("--dpi", type=int, default=DPI)
+    parser.add_argument("--dpi", type=int, default=DPI, help="resolution of the PNG (default: %(default)s)")
     return parser
 
 

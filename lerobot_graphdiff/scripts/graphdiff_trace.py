@@ -56,7 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="graphdiff-trace", description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", required=True, type=Path, help="a pretrained_model directory")
     parser.add_argument("--seeds", required=True, help="e.g. 1000-1009 (the job's evaluation seeds start at its seed)")
-    parser.add_argument("--objects", choices=tuple(OBJECT_DISTRIBUTIONS), default=next(iter(OBJECT_DISTRIBUTIONS)))
+    parser.add_argument(
+        "--objects",
+        choices=tuple(OBJECT_DISTRIBUTIONS),
+        default=next(iter(OBJECT_DISTRIBUTIONS)),
+        help="object distribution of the episodes (default: %(default)s)",
+    )
     parser.add_argument("--task", default=None, help="default: the task the checkpoint was trained on")
     parser.add_argument("--episode-length", type=int, default=None, help="default: the task's evaluation horizon")
     parser.add_argument(

@@ -15,7 +15,7 @@ from lerobot_graphdiff.viz.scene_graph import visualize_episode
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="graphdiff-viz", description=__doc__.split("\n\n")[0])
     parser.add_argument("--root", type=Path, required=True, help="converted dataset directory")
     parser.add_argument("--episode", type=int, required=True, help="episode index")
     parser.add_argument("--repo-id", default=None, help="dataset repo id (default local/<root name>)")
@@ -23,8 +23,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--serve", action="store_true", help="serve a web viewer (for a remote machine) instead of spawning one"
     )
-    parser.add_argument("--web-port", type=int, default=9090)
-    parser.add_argument("--grpc-port", type=int, default=9876)
+    parser.add_argument(
+        "--web-port", type=int, default=9090, help="web viewer port, with --serve (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--grpc-port",
+        type=int,
+        default=9876,
+        help="port the web viewer streams from, with --serve (default: %(default)s)",
+    )
     return parser
 
 
