@@ -259,14 +259,19 @@ class RobosuiteGraphEnv(gym.Env):
     def reset_to_state(self, state: np.ndarray, model_xml: str | None = None):
         """Start an episode from a flattened MuJoCo state (robomimic's ``states[t]``).
 
-        With ``model_xml`` (a robomimic ``model_file``) the sim is first reloaded from that model, which also
-        resets the controllers: use it to reproduce a demo's physics exactly. The grippers' integrated commands
-        are not part of a sim state: from a state after a demo's first steps they start at rest (see
-        :mod:`lerobot_graphdiff.sim.grippers`).
+        With ``model_xml`` (a robomimic ``model_file``) the sim is first reloaded from that model: use it to
+        reproduce a demo's physics exactly; without, the current model is kept. Either way the episode starts
+        with fresh controllers and grippers, not the previous episode's integrator and gripper targets. The
+        grippers' integrated commands are not part of a sim state: from a state after a demo's first steps they
+        start at rest (see :mod:`lerobot_graphdiff.sim.grippers`).
         """
         env = self.robosuite_env
         if model_xml is not None:
             env.reset_from_xml_string(env.edit_model_xml(model_xml))
+        else:  # what a reload does: mj_resetData (warm start, ctrl), new controllers, gripper commands zeroed
+            env.sim.reset()
+            for robot in env.robots:
+                robot.reset(deterministic=True)
         expected = 1 + env.sim.model.nq + env.sim.model.nv
         if np.shape(state) != (expected,):
             raise ValueError(f"{self.task}: a flattened state has {expected} entries, got shape {np.shape(state)}")
@@ -315,10 +320,11 @@ class RobosuiteGraphEnv(gym.Env):
         """One control step: (reward, observation, None), or (0, None, what went wrong) if the sim broke."""
         if not np.all(np.isfinite(action)):
             return 0.0, None, f"non-finite action {action.tolist()}"
+        command = to_robosuite_action(action, self.graph_spec)  # a wrong shape is the caller's error, not the sim's
         sim = self.sim
         warnings_before = _unstable_warning_count(sim)
         try:
-            _, reward, _, _ = self.robosuite_env.step(to_robosuite_action(action, self.graph_spec))
+            _, reward, _, _ = self.robosuite_env.step(command)
         except Exception as err:  # noqa: BLE001 - any failure inside robosuite ends only this episode
             return 0.0, None, f"robosuite raised {type(err).__name__}: {err}"
         if _unstable_warning_count(sim) > warnings_before:

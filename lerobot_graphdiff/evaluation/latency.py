@@ -9,11 +9,15 @@ import torch
 
 
 def chunk_call_s(policy, observation: dict) -> float:
-    """Wall seconds of one ``policy.predict_action_chunk(observation)`` (after an untimed ``policy.reset()``)."""
+    """Wall seconds of one ``policy.predict_action_chunk(observation)`` (after an untimed ``policy.reset()``),
+    until its result is computed: on a GPU, kernels run asynchronously, so the clock waits for them."""
     policy.reset()
+    synchronize = torch.cuda.synchronize if torch.cuda.is_available() else lambda: None
     with torch.no_grad():
+        synchronize()
         start = time.perf_counter()
         policy.predict_action_chunk(observation)
+        synchronize()
         return time.perf_counter() - start
 
 

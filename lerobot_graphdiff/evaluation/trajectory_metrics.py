@@ -92,8 +92,7 @@ def check_not_trained_on(checkpoint: Path, root: Path, repo_id: str, episodes: l
             "computed on training samples; evaluate a checkpoint written by lerobot-train"
         )
     dataset = json.loads(train_config.read_text())["dataset"]
-    same_root = dataset.get("root") and Path(dataset["root"]).resolve() == Path(root).resolve()
-    if not same_root and dataset.get("repo_id") != repo_id:
+    if not _maybe_same_dataset(dataset, Path(root), repo_id):
         return  # trained on another dataset: nothing of this one was seen
     trained = dataset.get("episodes")
     if trained is None:
@@ -104,6 +103,21 @@ def check_not_trained_on(checkpoint: Path, root: Path, repo_id: str, episodes: l
     leaked = sorted(set(trained) & set(episodes))
     if leaked:
         raise ValueError(f"{checkpoint} was trained on held-out episodes {leaked}")
+
+
+def _maybe_same_dataset(trained: dict, root: Path, repo_id: str) -> bool:
+    """Whether the training's ``dataset`` config may be the dataset at ``root``: the same directory or the same
+    conversion (a copy), by repo id for a hub dataset, and yes where its recorded root is not found (a path
+    relative to another directory, or moved): only a dataset known to differ skips the leak check."""
+    if not trained.get("root"):
+        return trained.get("repo_id") == repo_id
+    trained_root = Path(trained["root"])
+    if not trained_root.is_dir():
+        return True
+    if trained_root.resolve() == root.resolve():
+        return True
+    info = trained_root / CONVERSION_INFO_FILE
+    return info.is_file() and info.read_bytes() == (root / CONVERSION_INFO_FILE).read_bytes()
 
 
 def _repeated(item: dict, keys: list[str], repeats: int) -> dict:

@@ -169,13 +169,13 @@ def test_action_mapping_round_trip(env, lift_demo_file):
     arm_q = np.concatenate([arm_q, final_q[None]])[:, None, :]
     labels, clipped = joint_velocity_actions(arm_q, demo.actions, source.control_freq)
     assert clipped == 0.0
-    controller = env.robosuite_env.robots[0].part_controllers["right"]
     speeds = np.diff(arm_q[:, 0], axis=0) * source.control_freq
     for t in range(0, demo.num_frames, 5):
         command = to_robosuite_action(labels[t], SPEC)
         np.testing.assert_array_equal(command, labels[t])  # the mapping is the identity on the layout
         env.reset_to_state(demo.states[t])
         env.step(labels[t])
+        controller = env.robosuite_env.robots[0].part_controllers["right"]  # a reset makes new controllers
         np.testing.assert_allclose(controller.goal_vel, labels[t, :7] * JOINT_VELOCITY_LIMIT, atol=1e-6)
         np.testing.assert_allclose(controller.goal_vel, speeds[t], atol=1e-5)
 
@@ -184,6 +184,33 @@ def test_action_mapping_rejects_wrong_shape_and_clips():
     with pytest.raises(ValueError, match=r"shape \(8,\)"):
         to_robosuite_action(np.zeros(7), SPEC)
     np.testing.assert_array_equal(to_robosuite_action(np.full(8, 3.0), SPEC), np.ones(8))
+
+
+def test_step_with_a_wrong_action_shape_raises_instead_of_ending_as_unstable(env):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(8,\)"):
+        env.step(np.zeros(7))
+
+
+def test_reset_to_state_starts_fresh_controllers_and_grippers(env, lift_demo_file):
+    """Restoring a state without its model file continues as from a reload, whatever the last episode left in
+    the joint-velocity integrator and the gripper's integrated command."""
+    with RobomimicFile(lift_demo_file) as source:
+        demo = source.read_demo("demo_0")
+    still = np.zeros(SPEC.action_dim)
+
+    def qpos_after_still_steps() -> np.ndarray:
+        for _ in range(5):
+            env.step(still)
+        return env.sim.data.qpos.copy()
+
+    env.reset_to_state(demo.states[0], model_xml=demo.model_file)
+    after_reload = qpos_after_still_steps()
+    closing_and_moving = np.concatenate([np.full(SPEC.action_dim - 1, 0.5), [1.0]])
+    for _ in range(10):
+        env.step(closing_and_moving)
+    env.reset_to_state(demo.states[0])
+    np.testing.assert_allclose(qpos_after_still_steps(), after_reload, atol=1e-6)
 
 
 # --- success --------------------------------------------------------------------------------------------------

@@ -9,12 +9,13 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
 from lerobot_graphdiff.evaluation.trajectory_metrics import (
+    check_not_trained_on,
     episodes_in_mask,
     evaluate_trajectory_metrics,
     score_policy,
     window_metrics,
 )
-from lerobot_graphdiff.graph.features import ACTION, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
+from lerobot_graphdiff.graph.features import ACTION, CONVERSION_INFO_FILE, OBS_NODE_FEATURES, OBS_NODE_POSITIONS
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
 from lerobot_graphdiff.scripts.graphdiff_metrics import main
 
@@ -76,6 +77,46 @@ def test_checkpoint_trained_on_validation_episodes_is_refused(lift_dataset, tiny
     with pytest.raises(ValueError, match="validation included"):
         evaluate_trajectory_metrics(leaked, lift_dataset.root, lift_dataset.repo_id)
     assert main(["--checkpoint", str(leaked), "--root", str(lift_dataset.root), "--repo-id", lift_dataset.repo_id]) == 2
+
+
+def _converted_root(path, source: str):
+    """A dataset directory holding just graphdiff-convert's record: two episodes, one per split."""
+    episodes = [{"episode_index": 0, "masks": ["train"]}, {"episode_index": 1, "masks": ["valid"]}]
+    (path / CONVERSION_INFO_FILE).parent.mkdir(parents=True)
+    (path / CONVERSION_INFO_FILE).write_text(json.dumps({"source": source, "episodes": episodes}))
+    return path
+
+
+def _trained_on(tmp_path, root, repo_id="local/lift"):
+    """A checkpoint directory whose train_config.json says it trained on every episode of ``root``."""
+    checkpoint = tmp_path / "checkpoint"
+    checkpoint.mkdir(exist_ok=True)
+    dataset = {"repo_id": repo_id, "root": None if root is None else str(root), "episodes": None}
+    (checkpoint / "train_config.json").write_text(json.dumps({"dataset": dataset}))
+    return checkpoint
+
+
+@pytest.mark.parametrize(
+    ("trained_root", "refused"),
+    [
+        ("same", True),
+        ("copy", True),  # the same conversion at another path
+        ("missing", True),  # e.g. a path relative to the directory training ran in: cannot tell, so not skipped
+        ("other", False),  # a different conversion
+        (None, False),  # a hub dataset of another repo id
+    ],
+)
+def test_the_leak_check_skips_only_a_dataset_known_to_differ(tmp_path, trained_root, refused):
+    root = _converted_root(tmp_path / "dataset", source="lift.hdf5")
+    shutil.copytree(root, tmp_path / "copy")
+    _converted_root(tmp_path / "other", source="square.hdf5")
+    paths = {"same": root, "copy": tmp_path / "copy", "missing": "outputs/dataset", "other": tmp_path / "other"}
+    checkpoint = _trained_on(tmp_path, paths.get(trained_root), repo_id="local/lift")
+    if refused:
+        with pytest.raises(ValueError, match="validation included"):
+            check_not_trained_on(checkpoint, root, "local/dataset", [1])
+    else:
+        check_not_trained_on(checkpoint, root, "local/dataset", [1])
 
 
 class _ReplayOracle:
