@@ -58,8 +58,17 @@ class GraphStructure:
         return _incidence_product(self._target_incidence, node_values)
 
     def relative(self, node_values: Tensor) -> Tensor:
-        """Target minus source value per edge (x_i - x_j for the message j -> i): (B, N, ...) -> (B, E, ...)."""
-        return _incidence_product(self._relative_incidence, node_values)
+        """Target minus source value per edge (x_i - x_j for the message j -> i): (B, N, ...) -> (B, E, ...), in at
+        least float32, autocast or not.
+
+        Autocast would run the product in bfloat16 / float16, rounding each position (~1 unit after normalisation)
+        to ~0.005 before the subtraction: millimetres of error in the distances between nearby nodes (fingers and
+        the object at a grasp), larger than the differences the policy must resolve.
+        """
+        if node_values.dtype in (torch.float16, torch.bfloat16):
+            node_values = node_values.float()
+        with torch.autocast(node_values.device.type, enabled=False):
+            return _incidence_product(self._relative_incidence, node_values)
 
     def aggregate(self, edge_values: Tensor) -> Tensor:
         """Mean over each node's incoming edges: (B, E, ...) -> (B, N, ...). Nodes with no edge get 0."""

@@ -60,3 +60,14 @@ def test_gradients_flow_through_the_products():
         2
     ).sum().backward()
     torch.testing.assert_close(nodes.grad, reference.grad)
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_relative_positions_are_exact_under_autocast(dtype):
+    """Two nodes 1 mm apart at ~1.23 units: a half-precision product would round both before subtracting."""
+    graph = GraphStructure(torch.tensor([[0, 1], [1, 0]]), 2)
+    x = torch.tensor([[[1.2345, 0.5, -0.7], [1.2355, 0.5, -0.7]]])  # (B, N, 3)
+    with torch.autocast("cpu", dtype=dtype):
+        relative = graph.relative(x)
+    assert relative.dtype == torch.float32
+    torch.testing.assert_close(relative, x[:, graph.target] - x[:, graph.source], rtol=0, atol=1e-7)
