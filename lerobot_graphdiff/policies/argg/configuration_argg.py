@@ -68,10 +68,10 @@ class ARGGConfig(GraphPolicyConfig):
             self._check_positive("generator_hidden_dim")
         if self.loss_steps is not None:
             self._check_positive("loss_steps")
-        if self.hidden_dim % 2 or self.generator_width % 2:
+        if self.head == "diffusion" and self.head_hidden_dim % 2:
             raise ValueError(
-                f"ARGGConfig.hidden_dim and generator_hidden_dim must be even (sinusoidal step embedding), got "
-                f"{self.hidden_dim} and {self.generator_width}"
+                f"ARGGConfig.head_hidden_dim must be even with head='diffusion' (its sinusoidal step embedding), "
+                f"got {self.head_hidden_dim}"
             )
 
     @property

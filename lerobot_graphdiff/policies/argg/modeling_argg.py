@@ -227,7 +227,7 @@ class ARGGPolicy(GraphPolicy):
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """Teacher-forced loss of the scored generation steps (:meth:`scored_steps`): MSE of the trajectory, or the
         head's denoising loss; padded and known (inpainted) steps left out, every action entry weighted once."""
-        model = self.model
+        model = self.inference_model  # the live weights while training, the EMA ones for a validation loss
         actions, is_pad = self.action_window(batch)
         graph = model.topology.graph()
         encoding = model.encoder(batch, model.topology, graph)
@@ -262,7 +262,9 @@ class ARGGPolicy(GraphPolicy):
         noisy = noisy.view(b, k, h)
         if known is not None:
             noisy = torch.where(known.unsqueeze(1), clean, noisy)
-        prediction = self.model.head(noisy.reshape(b * k, h), timesteps, readout.reshape(b * k, -1)).view(b, k, h)
+        prediction = self.inference_model.head(noisy.reshape(b * k, h), timesteps, readout.reshape(b * k, -1)).view(
+            b, k, h
+        )
         return prediction, (noise if self.config.prediction_type == "epsilon" else clean)
 
     @torch.no_grad()

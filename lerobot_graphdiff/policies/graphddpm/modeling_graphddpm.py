@@ -120,7 +120,7 @@ class GraphDDPMPolicy(GraphPolicy):
         fingers, one gripper command) see the same noisy value, and their predictions are averaged into the
         entry's, so one entry is one random variable and weighs once in the loss.
         """
-        model = self.model
+        model = self.inference_model  # the live weights while training, the EMA ones for a validation loss
         topology = model.topology
         graph = topology.graph()
         actions, is_pad = self.action_window(batch)

@@ -54,7 +54,7 @@ def test_factory_finds_the_plugin_policy(tiny):
     [
         ({"head": "gmm"}, "head must be one of"),
         ({"generator_layers": 0}, "generator_layers"),
-        ({"generator_hidden_dim": 33}, "even"),
+        ({"head": "diffusion", "head_hidden_dim": 33}, "head_hidden_dim must be even"),
         ({"node_order": ["robot0_joint1", "robot0_joint9"]}, "node_order names nodes the graph lacks"),
         ({"node_order": ["robot0_joint1", "robot0_joint2"]}, "every action-carrying node exactly once"),
         ({"node_order": [*get_task_spec("Lift").node_names[:8], "cube"]}, "every action-carrying node exactly once"),
@@ -68,6 +68,34 @@ def test_config_validation_errors(overrides, message, tiny_argg_settings):
     spec = get_task_spec("Lift")
     with pytest.raises(ValueError, match=message):
         ARGGConfig(**{**tiny_argg_settings, **overrides, "graph_topology": spec.to_dict()})
+
+
+@pytest.mark.parametrize("head", ["deterministic", "diffusion"])
+def test_odd_encoder_and_generator_widths_train_and_sample(head, lift_random_dataset, make_tiny_argg, training_batch):
+    """Only the diffusion head's step embedding needs an even width: the encoder and generator take any."""
+    policy, pre, _ = make_tiny_argg(lift_random_dataset, head=head, hidden_dim=31, generator_hidden_dim=17)
+    batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [0, 1, 15]))
+    loss, _ = policy.train().forward(batch)
+    loss.backward()
+    chunk = _chunk(policy.eval(), _observation(batch))
+    assert math.isfinite(loss.item()) and chunk.shape == (3, policy.config.n_action_steps, 8)
+
+
+@pytest.mark.parametrize("head", ["deterministic", "diffusion"])
+def test_a_validation_loss_scores_the_ema_weights(head, lift_random_dataset, make_tiny_argg, training_batch):
+    """In eval mode (lerobot-train's validation loss) forward scores the weights rollouts use: the EMA ones."""
+    policy, pre, _ = make_tiny_argg(lift_random_dataset, head=head)
+    batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [0, 15, 30]))
+
+    def loss(mode: str) -> float:
+        torch.manual_seed(0)
+        return getattr(policy, mode)().forward(batch)[0].item()
+
+    before = loss("eval")
+    with torch.no_grad():
+        for p in policy.model.parameters():
+            p.add_(0.1)
+    assert loss("eval") == before and loss("train") != before
 
 
 def test_custom_node_order_is_followed(lift_random_dataset, make_tiny_argg):
