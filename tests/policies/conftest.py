@@ -94,6 +94,27 @@ def build_policy():
     return _build_with_lerobot
 
 
+def _check_validation_loss_uses_ema(policy, batch: dict) -> None:
+    """In eval mode (lerobot-train's validation loss) forward must score the weights rollouts use, the EMA ones:
+    moving the live weights changes the training loss only."""
+
+    def loss(mode: str) -> float:
+        torch.manual_seed(0)
+        return getattr(policy, mode)().forward(batch)[0].item()
+
+    before = loss("eval")
+    with torch.no_grad():
+        for p in policy.model.parameters():
+            p.add_(0.1)
+    assert loss("eval") == before and loss("train") != before
+
+
+@pytest.fixture(scope="session")
+def check_validation_loss_uses_ema():
+    """function(policy, processed batch): asserts that an eval-mode forward scores the EMA weights."""
+    return _check_validation_loss_uses_ema
+
+
 class TwoModeToy:
     """One Lift observation whose demonstrations go one of two ways: every action entry (arm joints and the
     gripper) is +MODE or -MODE over the whole window, with equal probability."""

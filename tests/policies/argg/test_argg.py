@@ -82,20 +82,12 @@ def test_odd_encoder_and_generator_widths_train_and_sample(head, lift_random_dat
 
 
 @pytest.mark.parametrize("head", ["deterministic", "diffusion"])
-def test_a_validation_loss_scores_the_ema_weights(head, lift_random_dataset, make_tiny_argg, training_batch):
-    """In eval mode (lerobot-train's validation loss) forward scores the weights rollouts use: the EMA ones."""
+def test_a_validation_loss_scores_the_ema_weights(
+    head, lift_random_dataset, make_tiny_argg, training_batch, check_validation_loss_uses_ema
+):
     policy, pre, _ = make_tiny_argg(lift_random_dataset, head=head)
     batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [0, 15, 30]))
-
-    def loss(mode: str) -> float:
-        torch.manual_seed(0)
-        return getattr(policy, mode)().forward(batch)[0].item()
-
-    before = loss("eval")
-    with torch.no_grad():
-        for p in policy.model.parameters():
-            p.add_(0.1)
-    assert loss("eval") == before and loss("train") != before
+    check_validation_loss_uses_ema(policy, batch)
 
 
 def test_custom_node_order_is_followed(lift_random_dataset, make_tiny_argg):

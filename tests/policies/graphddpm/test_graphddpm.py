@@ -313,20 +313,12 @@ def test_ema_tracks_the_trained_weights(lift_random_dataset, make_tiny_policy):
     assert {id(p) for p in policy.get_optim_params()}.isdisjoint({id(p) for p in policy.ema_model.parameters()})
 
 
-def test_a_validation_loss_scores_the_ema_weights(lift_random_dataset, make_tiny_policy, training_batch):
-    """In eval mode (lerobot-train's validation loss) forward scores the weights rollouts use: the EMA ones."""
+def test_a_validation_loss_scores_the_ema_weights(
+    lift_random_dataset, make_tiny_policy, training_batch, check_validation_loss_uses_ema
+):
     policy, pre, _ = make_tiny_policy(lift_random_dataset)
     batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [0, 15, 30]))
-
-    def loss(mode: str) -> float:
-        torch.manual_seed(0)
-        return getattr(policy, mode)().forward(batch)[0].item()
-
-    before = loss("eval")
-    with torch.no_grad():
-        for p in policy.model.parameters():
-            p.add_(0.1)
-    assert loss("eval") == before and loss("train") != before
+    check_validation_loss_uses_ema(policy, batch)
 
 
 def test_transport_graph_and_action_write_back(tiny_settings):
