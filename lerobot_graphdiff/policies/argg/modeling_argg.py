@@ -241,7 +241,7 @@ class ARGGPolicy(GraphPolicy):
         if self.config.head == "deterministic":
             prediction = model.head(readout)
         else:
-            prediction, target = self._denoising_prediction(readout, target, known)
+            prediction, target = self._denoising_prediction(model.head, readout, target, known)
         weight = ~is_pad if known is None else ~is_pad & ~known  # (B, H)
         weight = weight.unsqueeze(1) * model.topology.node_weight[scored].view(1, -1, 1)  # (B, M, H)
         return weighted_mse(prediction, target, weight, reduction), {}
@@ -253,8 +253,10 @@ class ARGGPolicy(GraphPolicy):
             return torch.arange(num_steps, device=device)
         return torch.randperm(num_steps)[: self.config.loss_steps].sort().values.to(device)
 
-    def _denoising_prediction(self, readout: Tensor, clean: Tensor, known: Tensor | None) -> tuple[Tensor, Tensor]:
-        """One random diffusion step per (sample, node): the head's prediction and its target."""
+    def _denoising_prediction(
+        self, head: DenoisingHead, readout: Tensor, clean: Tensor, known: Tensor | None
+    ) -> tuple[Tensor, Tensor]:
+        """One random diffusion step per (sample, node): ``head``'s prediction and its target."""
         b, k, h = clean.shape
         noise = torch.randn_like(clean)
         timesteps = torch.randint(0, self.config.num_train_timesteps, (b * k,), device=clean.device)
@@ -262,9 +264,7 @@ class ARGGPolicy(GraphPolicy):
         noisy = noisy.view(b, k, h)
         if known is not None:
             noisy = torch.where(known.unsqueeze(1), clean, noisy)
-        prediction = self.inference_model.head(noisy.reshape(b * k, h), timesteps, readout.reshape(b * k, -1)).view(
-            b, k, h
-        )
+        prediction = head(noisy.reshape(b * k, h), timesteps, readout.reshape(b * k, -1)).view(b, k, h)
         return prediction, (noise if self.config.prediction_type == "epsilon" else clean)
 
     @torch.no_grad()
