@@ -6,6 +6,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
+import robosuite
 
 from conversion.robomimic_layout import ACTIONS, STATES, low_dim_obs_shapes, robot_obs_key
 from conversion.to_lerobot.robomimic_reader import MODEL_FILE_KEY, RobomimicDemo, RobomimicFile, RobomimicFormatError
@@ -63,6 +64,7 @@ class StateReplayer:
     def load_model(self, model_file: str, force: bool = False) -> None:
         signature = kinematic_signature(model_file)
         if force or signature != self._loaded_signature:
+            self._loaded_signature = None  # a model that fails half-way must not be taken for the last good one
             self.env.reset_from_xml_string(self.env.edit_model_xml(model_file))
             self.reader = SceneGraphReader(self.spec, self.env.sim)
             self._loaded_signature = signature
@@ -101,6 +103,14 @@ class StateReplayer:
         except ET.ParseError as err:
             raise RobomimicFormatError(
                 self.source.path, f"model_file is not MJCF XML: {err}", demo=demo.name, key=MODEL_FILE_KEY
+            ) from None
+        except ValueError as err:  # MuJoCo's compiler, or a body / joint name the env or the graph looks up
+            raise RobomimicFormatError(
+                self.source.path,
+                f"model_file does not load as robosuite {robosuite.__version__}'s {self.spec.task} model: {err} "
+                "(files recorded with robosuite < 1.5, e.g. robomimic's v141 datasets, name their joints differently)",
+                demo=demo.name,
+                key=MODEL_FILE_KEY,
             ) from None
 
     def replay(self, demo: RobomimicDemo) -> EpisodeArrays:

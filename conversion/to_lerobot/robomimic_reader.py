@@ -1,5 +1,9 @@
 """Reading robomimic hdf5 files (v1.5 low-dim layout, also older v0.1 files) with checks that name the culprit.
 
+The layout of older files is read, but their ``model_file`` must load in the installed robosuite (1.5): files
+recorded with robosuite 1.4 (robomimic's v141 datasets) name the grippers' joints differently and are refused,
+naming the demo and key.
+
 Only what robomimic itself writes is read: ``data.attrs["env_args"]``, and per demo ``states``, ``actions``,
 ``attrs["model_file"]``, optionally ``obs`` / ``next_obs``, ``attrs["ep_meta"]`` and ``mask/<filter_key>`` (the names
 of :mod:`conversion.robomimic_layout`).

@@ -83,6 +83,12 @@ DEMO_LEVEL = {
         lambda f: _set_model_file(f, "<mujoco"),
         ["demo_1", "'attrs/model_file'", "not MJCF XML"],
     ),
+    "model_file with robosuite 1.4's finger joint names": (
+        lambda f: _set_model_file(
+            f, f["data/demo_1"].attrs["model_file"].replace("gripper0_right_finger_joint", "gripper0_finger_joint")
+        ),
+        ["demo_1", "'attrs/model_file'", "does not load as robosuite", "gripper0_right_finger_joint1"],
+    ),
 }
 FILE_LEVEL = {
     "missing env_args": (lambda f: f["data"].attrs.__delitem__("env_args"), ["env_args"]),
