@@ -2,8 +2,8 @@
 
 Node coordinates may have several channels ``(B, N, C, 3)`` (e.g. the node positions at C observation
 steps). Messages see every channel's squared distance, and the optional coordinate update moves every
-channel along its own relative vectors, so the layer stays equivariant to one E(3) transform applied to
-all channels.
+channel along its own relative vectors, so the layer is equivariant to one E(3) transform applied to all
+channels; with ``MessageGeometry.edge_directions`` (the default) to translations only (see :class:`EGCL`).
 """
 
 from __future__ import annotations
@@ -41,8 +41,8 @@ class EGCL(nn.Module):
     relative vectors are divided by (distance + 1), so coinciding nodes give finite values and gradients.
 
     ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``edge_directions`` adds the relative vectors x_i - x_j themselves (in the coordinates' frame) to the message
-    inputs. The coordinate update stays E(n)-equivariant, but the messages, hence h, are then invariant to
-    translations only, not to rotations and reflections. Distances alone cannot tell mirror images apart: a
+    inputs. The messages, hence h, are then invariant to translations only, not to rotations and reflections,
+    and so is the coordinate update's factor phi_x(m_ij): the layer is translation-equivariant only. Distances alone cannot tell mirror images apart: a
     robot arm in its (nearly planar) home pose has the same distances to a cube 4 cm to its left as to one
     4 cm to its right, so a distance-only Lift policy did not react to the cube's side at all (measured).
     Gravity and the robot base fix a frame in every task, so direction-aware messages lose no real symmetry.
