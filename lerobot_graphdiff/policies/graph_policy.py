@@ -140,10 +140,8 @@ class GraphPolicy(PreTrainedPolicy):
                 f"{OBS_NODE_FEATURES} of shape {tuple(observation[OBS_NODE_FEATURES].shape)}: pass the history, or "
                 "call select_action step by step (it keeps the history itself)"
             )
-        known_actions, known = None, None
-        if self.config.inpaint_last_action and ACTION in batch:
-            known_actions, known = batch[ACTION], self.known_steps(batch[ACTION_IS_PAD])
-        return self._chunk(observation, noise, known_actions, known)
+        known = self.batch_known_steps(batch)
+        return self._chunk(observation, noise, batch[ACTION] if known is not None else None, known)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
@@ -179,6 +177,16 @@ class GraphPolicy(PreTrainedPolicy):
             return None
         past = torch.arange(is_pad.shape[1], device=is_pad.device) < self.config.n_obs_steps - 1
         return past.unsqueeze(0) & ~is_pad
+
+    def batch_known_steps(self, batch: dict[str, Tensor]) -> Tensor | None:
+        """:meth:`known_steps` of a batch's ``action`` window (None without one); a window without
+        ``action_is_pad`` counts as unpadded."""
+        if not self.config.inpaint_last_action or ACTION not in batch:
+            return None
+        is_pad = batch.get(ACTION_IS_PAD)
+        if is_pad is None:
+            is_pad = torch.zeros(batch[ACTION].shape[:2], dtype=torch.bool, device=batch[ACTION].device)
+        return self.known_steps(is_pad)
 
     def _executed_window(self, like: Tensor) -> tuple[Tensor | None, Tensor | None]:
         """The executed actions placed at the window's past steps, and which steps they fill."""

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from lerobot_graphdiff.graph.features import ACTION, ACTION_IS_PAD
+from lerobot_graphdiff.graph.features import ACTION
 from lerobot_graphdiff.nn import (
     DiffusionStepEncoder,
     FiLM,
@@ -275,7 +275,7 @@ class ARGGPolicy(GraphPolicy):
         graph = model.topology.graph()
         encoding = model.encoder(batch, model.topology, graph)
         clean = model.topology.actions_to_nodes(batch[ACTION])
-        known = self.known_steps(batch[ACTION_IS_PAD]) if ACTION_IS_PAD in batch else None
+        known = self.batch_known_steps(batch)
         steps = torch.arange(model.num_steps, device=clean.device)
         return model.head(model.readouts(clean, known, steps, encoding, model.film(encoding.graph), graph))
 

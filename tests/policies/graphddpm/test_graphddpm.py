@@ -260,6 +260,20 @@ def test_select_action_executes_chunks_and_inpaints_consistently(lift_random_dat
     torch.testing.assert_close(window[:, 0], actions[-1], rtol=1e-5, atol=1e-5)
 
 
+def test_predict_action_chunk_inpaints_a_window_without_its_padding_mask(
+    lift_random_dataset, make_tiny_policy, training_batch
+):
+    """An ``action`` window without ``action_is_pad`` counts as unpadded: its past step is clamped."""
+    policy, pre, _ = make_tiny_policy(lift_random_dataset, inpaint_last_action=True)
+    policy.eval()
+    batch = _processed(pre, training_batch(lift_random_dataset, policy.config, [10, 20]))
+    assert not batch["action_is_pad"][:, 0].any()
+    with_mask = _chunk(policy, batch)
+    without_mask = _chunk(policy, {k: v for k, v in batch.items() if k != "action_is_pad"})
+    torch.testing.assert_close(without_mask, with_mask)
+    assert not torch.allclose(_chunk(policy, {k: v for k, v in batch.items() if k != ACTION}), with_mask)
+
+
 def test_standardized_positions_are_encoder_inputs(lift_random_dataset, make_tiny_policy, training_batch, tmp_path):
     with pytest.raises(ValueError, match="per-node"):  # this fixture's stats are LeRobot's pooled ones
         make_tiny_policy(lift_random_dataset, standardized_positions=True)
