@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import abc
 import copy
+import logging
 from collections import deque
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
 from lerobot.utils.constants import ACTION
+from safetensors import safe_open
 from torch import Tensor, nn
 
 from lerobot_graphdiff.graph.features import ACTION_IS_PAD, OBS_NODE_FEATURES, read_topology
@@ -78,6 +80,19 @@ class GraphPolicy(PreTrainedPolicy):
         self.noise_scheduler = make_noise_scheduler(config)
         self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
         self.reset()
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """LeRobot's load; a checkpoint without EMA weights (trained with ``use_ema=False``) loaded under
+        ``use_ema=True`` starts its EMA from the loaded weights instead of keeping random ones."""
+        model = super()._load_as_safetensor(model, model_file, map_location, strict)
+        if model.ema_model is not None:
+            with safe_open(model_file, framework="pt") as saved:
+                has_ema = any(key.startswith("ema_model.") for key in saved.keys())
+            if not has_ema:
+                logging.warning("%s holds no EMA weights: the EMA starts from the loaded weights", model_file)
+                model.ema_model.load_state_dict(model.model.state_dict())
+        return model
 
     @abc.abstractmethod
     def build_model(self, config: GraphPolicyConfig) -> nn.Module:

@@ -260,6 +260,19 @@ def test_select_action_executes_chunks_and_inpaints_consistently(lift_random_dat
     torch.testing.assert_close(window[:, 0], actions[-1], rtol=1e-5, atol=1e-5)
 
 
+def test_a_checkpoint_without_ema_weights_loads_its_weights_as_the_ema(tiny, tmp_path):
+    """use_ema=False training, loaded with use_ema=True: eval mode samples the trained weights, not random ones."""
+    policy, pre, _, raw = tiny
+    plain = GraphDDPMPolicy(dataclasses.replace(policy.config, use_ema=False))
+    plain.model.load_state_dict(policy.model.state_dict())
+    plain.save_pretrained(tmp_path)
+    plain.eval()
+    loaded = GraphDDPMPolicy.from_pretrained(tmp_path, config=dataclasses.replace(plain.config, use_ema=True))
+    assert loaded.ema_model is not None and not loaded.training
+    batch = _processed(pre, raw)
+    torch.testing.assert_close(_chunk(loaded, batch), _chunk(plain, batch))
+
+
 def test_predict_action_chunk_inpaints_a_window_without_its_padding_mask(
     lift_random_dataset, make_tiny_policy, training_batch
 ):
