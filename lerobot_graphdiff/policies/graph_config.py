@@ -159,6 +159,13 @@ class GraphPolicyConfig(PreTrainedConfig):
             raise ValueError(
                 "inpaint_last_action needs n_obs_steps >= 2: the window's first step is then the last executed action"
             )
+        action_mode = NormalizationMode(self.normalization_mapping.get("ACTION", NormalizationMode.IDENTITY))
+        if self.clip_sample and action_mode in (NormalizationMode.MEAN_STD, NormalizationMode.IDENTITY):
+            raise ValueError(
+                f"clip_sample clips the denoised actions to +-{self.clip_sample_range}, the range of a min-max or "
+                f"quantile normalisation; with ACTION normalised by {action_mode.value} it would cut real actions: "
+                "set clip_sample=false"
+            )
         if not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in (0, 1), got {self.ema_decay}")
         if self.min_normalization_range <= 0:

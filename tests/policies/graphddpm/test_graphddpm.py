@@ -58,6 +58,7 @@ def test_factory_finds_the_plugin_policy(tiny):
         ({"prediction_type": "v_prediction"}, "prediction_type"),
         ({"num_inference_steps": 500}, "num_inference_steps"),
         ({"inpaint_last_action": True, "n_obs_steps": 1}, "inpaint_last_action"),
+        ({"normalization_mapping": {"STATE": "MIN_MAX", "ACTION": "MEAN_STD"}}, "clip_sample"),
         ({"ema_decay": 1.0}, "ema_decay"),
         ({"hidden_dim": 33}, "hidden_dim"),
         ({"graph_topology": {"node_names": []}}, "graph_topology lacks"),
@@ -67,6 +68,11 @@ def test_factory_finds_the_plugin_policy(tiny):
 def test_config_validation_errors(overrides, message, tiny_settings):
     with pytest.raises(ValueError, match=message):
         GraphDDPMConfig(**{**tiny_settings, **overrides})
+
+
+def test_mean_std_actions_build_without_clipping(tiny_settings):
+    mapping = {"STATE": "MIN_MAX", "ACTION": "MEAN_STD"}
+    assert not GraphDDPMConfig(**tiny_settings, normalization_mapping=mapping, clip_sample=False).clip_sample
 
 
 def test_validate_features_names_the_missing_key(tiny_settings):
