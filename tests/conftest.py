@@ -43,7 +43,7 @@ TINY_POLICY_FLAGS = {
 }
 GRAPH_POLICIES = tuple(TINY_POLICY_FLAGS)
 # Generation seeds whose first attempts the scripted experts succeed in, for tests that generate a demo or two:
-# seed 0's first two TwoArmTransport attempts fail, each after the expert's 1200 steps (~70 s of a test's time).
+# seed 0's first two TwoArmTransport attempts fail, each after the episode's 700 steps (~40 s of a test's time).
 FAST_DEMO_SEEDS = {"Lift": 0, "NutAssemblySquare": 0, "TwoArmTransport": 1}
 
 

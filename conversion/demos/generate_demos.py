@@ -87,6 +87,14 @@ def observe(env) -> dict:
     return env._get_observations(force_update=True)
 
 
+def episode_budget(task: str) -> int:
+    """Steps an attempt may take: the expert's own budget, at most the evaluation episode's length (a demo that
+    only succeeds later teaches a policy to run out of time)."""
+    from lerobot_graphdiff.envs.robosuite_env import DEFAULT_EPISODE_LENGTHS  # lazy, as in takeover.py
+
+    return min(expert_class(task).max_steps, DEFAULT_EPISODE_LENGTHS[task])
+
+
 def run_episode(env, expert, num_robots: int, rng: np.random.Generator, noise: float, max_steps: int):
     """Reset the env (placements come from np.random) and roll one episode out; returns (DemoRecord, success).
 
@@ -156,6 +164,7 @@ class _AttemptRunner:
         if push_rate is not None:
             self.operators = tuple(dataclasses.replace(op, push_rate=push_rate) for op in self.operators)
         self.expert_cls = expert_class(task)
+        self.max_steps = episode_budget(task)
         self.num_robots = get_task_spec(task).num_robots
         self.seed, self.noise = seed, noise
 
@@ -165,7 +174,7 @@ class _AttemptRunner:
         np.random.seed(attempt_seed(self.seed, attempt))  # robosuite samples placements from np.random
         rng = np.random.default_rng([self.seed, attempt, 1])
         expert = self.expert_cls(self.env, operator)
-        demo, success = run_episode(self.env, expert, self.num_robots, rng, self.noise, self.expert_cls.max_steps)
+        demo, success = run_episode(self.env, expert, self.num_robots, rng, self.noise, self.max_steps)
         if not success:
             return None
         demo.ep_meta["operator"] = operator.name

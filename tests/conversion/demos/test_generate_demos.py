@@ -11,10 +11,11 @@ import h5py
 import numpy as np
 import pytest
 
-from conversion.demos.experts import operators_for
-from conversion.demos.generate_demos import generate_demos
+from conversion.demos.experts import expert_class, operators_for
+from conversion.demos.generate_demos import episode_budget, generate_demos
 from conversion.demos.robomimic_writer import DemoRecord, RobomimicWriter, make_env_args, split_train_valid
 from conversion.robomimic_layout import ROBOT_OBS_SUFFIXES, low_dim_obs_keys
+from lerobot_graphdiff.envs.robosuite_env import DEFAULT_EPISODE_LENGTHS
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.sim.make import OSC_POSE, base_env_kwargs, make_env_from_env_args
 
@@ -176,6 +177,13 @@ def test_noise_changes_the_arm_actions_only(tmp_path):
     # A P-controller's actions are smooth (median |second difference| ~0.001); white noise of std 0.1 gives ~0.16.
     roughness = np.median(np.abs(np.diff(actions[:, :6], n=2, axis=0)))
     assert roughness > 0.05, f"arm actions look noise-free (median |2nd diff| {roughness:.4f})"
+
+
+def test_an_attempt_never_outlasts_the_evaluation_episode():
+    for task, length in DEFAULT_EPISODE_LENGTHS.items():
+        assert episode_budget(task) == min(expert_class(task).max_steps, length)
+    assert expert_class("TwoArmTransport").max_steps > DEFAULT_EPISODE_LENGTHS["TwoArmTransport"] == 700
+    assert episode_budget("TwoArmTransport") == 700
 
 
 def test_failing_expert_raises_and_leaves_no_file(tmp_path):
