@@ -123,6 +123,11 @@ class RobomimicFile:
     def control_freq(self) -> float:
         return float(self.env_args.get(ENV_KWARGS, {}).get("control_freq", 20))
 
+    def filter_keys(self) -> list[str]:
+        """The file's ``mask/<filter_key>`` names (robomimic's train / valid splits), sorted."""
+        masks = self._h5.get(MASK_GROUP)
+        return sorted(masks.keys()) if masks is not None else []
+
     def demo_names(self, filter_key: str | None = None) -> list[str]:
         """Demo keys in numeric order, optionally restricted to ``mask/<filter_key>``."""
         if filter_key is None:
@@ -130,7 +135,7 @@ class RobomimicFile:
         else:
             masks = self._h5.get(MASK_GROUP)
             if masks is None or filter_key not in masks:
-                available = sorted(masks.keys()) if masks is not None else []
+                available = self.filter_keys()
                 raise RobomimicFormatError(
                     self.path,
                     f"no filter key {filter_key!r} (available: {available or 'none'})",

@@ -99,16 +99,25 @@ def _unstable_warning_count(sim) -> int:
     return sum(int(sim.data.warning[int(getattr(mujoco.mjtWarning, name))].number) for name in _UNSTABLE_WARNINGS)
 
 
+# ``init_states_filter`` values: every demo of the file, and the default's split (robomimic's held-out demos).
+ALL_DEMOS = "all"
+HELD_OUT_FILTER = "valid"
+
+
 def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[tuple[np.ndarray, str]]:
     """(first state, model XML) of every demo of a robomimic file of ``task`` that starts at a reset (not from a
-    push or a takeover, in its demo order), read once."""
+    push or a takeover, in its demo order), read once. ``filter_key`` None: the file's ``valid`` demos if it has
+    that mask (so that an evaluation does not start from the training demos' scenes), else every demo;
+    :data:`ALL_DEMOS`: every demo."""
     from conversion.robomimic_layout import starts_mid_episode
     from conversion.to_lerobot.robomimic_reader import RobomimicFile
 
     with RobomimicFile(path) as source:
         if source.spec.task != task:
             raise ValueError(f"{path} holds {source.spec.task} demos: it cannot start {task} episodes")
-        names = source.demo_names(filter_key)
+        if filter_key is None:
+            filter_key = HELD_OUT_FILTER if HELD_OUT_FILTER in source.filter_keys() else ALL_DEMOS
+        names = source.demo_names(None if filter_key == ALL_DEMOS else filter_key)
         if not names:
             raise ValueError(f"{path}: no demos to start episodes from (filter {filter_key!r})")
         demos = [source.read_demo(name) for name in names]
@@ -125,6 +134,9 @@ def _read_initial_states(path: str, filter_key: str | None, task: str) -> list[t
             path,
             len(demos) - len(resets),
         )
+    logger.info(
+        "%s: episodes start from its %d %s demos (seed s: number s mod %d)", path, len(resets), filter_key, len(resets)
+    )
     return [(demo.states[0], demo.model_file) for demo in resets]
 
 
@@ -146,7 +158,8 @@ class RobosuiteGraphEnv(gym.Env):
             soft reset (a few ms; re-samples object placements and robot init noise only).
         init_states: a robomimic hdf5 file: ``reset(seed=s)`` starts from demo number ``s mod n`` of the file
             (its ``model_file`` and first state, in the file's demo order), as robomimic evaluates from dataset
-            states; ``init_states_filter`` restricts the demos to a mask (e.g. "valid"). Demos recorded from a
+            states; ``init_states_filter`` picks the demos: a mask ("valid", "train"), "all", or by default the
+            file's held-out "valid" demos when it has that mask, else all of them. Demos recorded from a
             push or a takeover on (``ep_meta["pushed_at"]``, ``ep_meta["taken_over_at"]``) are left out: their
             first state is mid-episode.
     """
