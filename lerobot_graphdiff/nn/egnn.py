@@ -40,10 +40,11 @@ class EGCL(nn.Module):
     ``phi_x`` ends in a bias-free linear layer initialised with gain 0.001 (as in the reference EGNN), and the
     relative vectors are divided by (distance + 1), so coinciding nodes give finite values and gradients.
 
-    ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``edge_directions`` adds the relative vectors x_i - x_j themselves (in the coordinates' frame) to the message
-    inputs. The messages, hence h, are then invariant to translations only, not to rotations and reflections,
-    and so is the coordinate update's factor phi_x(m_ij): the layer is translation-equivariant only. Distances alone cannot tell mirror images apart: a
-    robot arm in its (nearly planar) home pose has the same distances to a cube 4 cm to its left as to one
+    ``geometry`` (:class:`MessageGeometry`) chooses what else the messages see. ``edge_directions`` adds the
+    relative vectors x_i - x_j themselves (in the coordinates' frame) to the message inputs. The messages, hence h,
+    are then invariant to translations only, not to rotations and reflections, and so is the coordinate update's
+    factor phi_x(m_ij): the layer is translation-equivariant only. Distances alone cannot tell mirror images apart:
+    a robot arm in its (nearly planar) home pose has the same distances to a cube 4 cm to its left as to one
     4 cm to its right, so a distance-only Lift policy did not react to the cube's side at all (measured).
     Gravity and the robot base fix a frame in every task, so direction-aware messages lose no real symmetry.
     (Radial-basis expansions of the distances and tanh-scaled direction copies were measured and dropped: no

@@ -122,6 +122,10 @@ def test_init_states_must_be_a_file_of_the_task(lift_demo_file, tmp_path):
         RobosuiteGraphEnv("NutAssemblySquare", render_mode=None, init_states=str(lift_demo_file))
 
 
+def _in_demo_order(names):
+    return sorted(names, key=lambda name: int(name.split("_")[1]))
+
+
 def test_init_states_default_to_the_held_out_demos(lift_demo_file, tmp_path):
     """An evaluation from a file's states starts from its valid demos unless told otherwise, not the train ones."""
     from lerobot_graphdiff.envs.robosuite_env import _read_initial_states
@@ -129,25 +133,22 @@ def test_init_states_default_to_the_held_out_demos(lift_demo_file, tmp_path):
     with h5py.File(lift_demo_file) as h5:
         first_state = {name: h5["data"][name]["states"][0] for name in h5["data"]}
         masks = {key: sorted(n.decode() for n in h5["mask"][key][()]) for key in h5["mask"]}
-    order = sorted(first_state, key=lambda k: int(k.split("_")[1]))
 
-    def starts(filter_key):
-        return [state for state, _ in _read_initial_states(str(lift_demo_file), filter_key, "Lift")]
+    def starts(filter_key, path=lift_demo_file):
+        return [state for state, _ in _read_initial_states(str(path), filter_key, "Lift")]
 
     def expected(names):
-        return [first_state[n] for n in sorted(names, key=lambda k: int(k.split("_")[1]))]
+        return [first_state[n] for n in _in_demo_order(names)]
 
     assert masks["valid"] and masks["train"]
     np.testing.assert_array_equal(starts(None), expected(masks["valid"]))
     np.testing.assert_array_equal(starts("train"), expected(masks["train"]))
-    np.testing.assert_array_equal(starts("all"), expected(order))
+    np.testing.assert_array_equal(starts("all"), expected(first_state))
     unmasked = tmp_path / "unmasked.hdf5"
     shutil.copy(lift_demo_file, unmasked)
     with h5py.File(unmasked, "r+") as h5:
         del h5["mask"]
-    np.testing.assert_array_equal(
-        [state for state, _ in _read_initial_states(str(unmasked), None, "Lift")], expected(order)
-    )
+    np.testing.assert_array_equal(starts(None, unmasked), expected(first_state))
 
 
 def test_init_states_leave_out_demos_that_start_where_a_push_left_the_arm(lift_demo_file, tmp_path):
@@ -157,7 +158,7 @@ def test_init_states_leave_out_demos_that_start_where_a_push_left_the_arm(lift_d
     copy = tmp_path / "pushed.hdf5"
     shutil.copy(lift_demo_file, copy)
     with h5py.File(copy, "r+") as h5:
-        names = sorted(h5["data"], key=lambda k: int(k.split("_")[1]))
+        names = _in_demo_order(h5["data"])
         h5["data"][names[0]].attrs["ep_meta"] = json.dumps({EP_META_PUSHED_AT: 40})
         second_start = h5["data"][names[1]]["states"][0]
     starts = _read_initial_states(str(copy), "all", "Lift")
