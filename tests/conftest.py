@@ -109,7 +109,7 @@ def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path, task: s
         assert (out / "eval" / objects / "eval_info.json").is_file()
         assert list((out / "eval" / objects / "videos").rglob("*.mp4"))
     assert "--env.hard_reset=true" in (out / "logs" / "eval_randomised.log").read_text().splitlines()[0]
-    assert "hard_reset" not in (out / "logs" / "eval_fixed.log").read_text().splitlines()[0]
+    assert "--env.hard_reset=false" in (out / "logs" / "eval_fixed.log").read_text().splitlines()[0]
     names = [milestone.name for milestone in task_milestones(task)]
     for objects in ("randomised", "fixed"):
         line = re.search(rf"milestones reached\s+(.*) \({objects} objects\)", summary)

@@ -32,7 +32,9 @@ class RobosuiteEnvConfig(EnvConfig):
     """A robosuite task under the converter's JOINT_VELOCITY controller, observed as the dataset's columns.
 
     ``episode_length`` defaults to robomimic's rollout horizon (Lift 400, NutAssemblySquare 400,
-    TwoArmTransport 700). ``fps`` is fixed by the controller (CONTROL_FREQ). See
+    TwoArmTransport 700). ``fps`` is fixed by the controller (CONTROL_FREQ). ``hard_reset`` defaults to on: every
+    episode re-samples the object sizes, the distribution the demos were recorded from (``--env.hard_reset=false``:
+    the env's one fixed model). See
     :class:`~lerobot_graphdiff.envs.robosuite_env.RobosuiteGraphEnv` for the render and reset options.
     """
 
@@ -46,7 +48,7 @@ class RobosuiteEnvConfig(EnvConfig):
     render_reflection: bool = False
     render_skybox: bool = False
     render_antialiasing: bool = False
-    hard_reset: bool = False
+    hard_reset: bool = True
     init_states: str | None = None
     init_states_filter: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)

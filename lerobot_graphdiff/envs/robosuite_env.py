@@ -154,8 +154,9 @@ class RobosuiteGraphEnv(gym.Env):
         render_mode: "rgb_array", or None (``render()`` then raises).
         camera_name, visualization_width, visualization_height: the rendered view.
         render_reflection, render_skybox, render_antialiasing: MuJoCo render options (off: faster on a CPU).
-        hard_reset: reload the model on every reset (~0.3 s; re-samples object sizes) instead of robosuite's
-            soft reset (a few ms; re-samples object placements and robot init noise only).
+        hard_reset: reload the model on every reset (~0.3 s; re-samples object sizes, as the demos were recorded:
+            the default) instead of robosuite's soft reset (a few ms; re-samples object placements and robot init
+            noise only, in the one model built with ``MODEL_SEED``).
         init_states: a robomimic hdf5 file: ``reset(seed=s)`` starts from demo number ``s mod n`` of the file
             (its ``model_file`` and first state, in the file's demo order), as robomimic evaluates from dataset
             states; ``init_states_filter`` picks the demos: a mask ("valid", "train"), "all", or by default the
@@ -177,7 +178,7 @@ class RobosuiteGraphEnv(gym.Env):
         render_reflection: bool = False,
         render_skybox: bool = False,
         render_antialiasing: bool = False,
-        hard_reset: bool = False,
+        hard_reset: bool = True,
         init_states: str | None = None,
         init_states_filter: str | None = None,
     ):

@@ -21,7 +21,7 @@ OSC_POSE = "OSC_POSE"
 # The object distributions an evaluation draws from, headline first, as RobosuiteEnvConfig fields: "randomised"
 # re-samples the object sizes at every reset (hard_reset), as the demos were recorded; "fixed" keeps the env's one
 # model (MODEL_SEED) and re-samples placements only.
-OBJECT_DISTRIBUTIONS: dict[str, dict] = {"randomised": {"hard_reset": True}, "fixed": {}}
+OBJECT_DISTRIBUTIONS: dict[str, dict] = {"randomised": {"hard_reset": True}, "fixed": {"hard_reset": False}}
 
 # robosuite <= 1.4 names of TwoArmTransport's robot placements (found in older robomimic files).
 _LEGACY_ENV_CONFIGURATIONS = {

@@ -421,6 +421,22 @@ def test_render_returns_upright_uint8_frames():
         RobosuiteGraphEnv("Lift", render_mode=None).render()
 
 
+def test_default_resets_resample_object_sizes_as_the_demos():
+    """The default (env class and ``--env.type=robosuite``) is the demos' distribution; hard_reset=False keeps one."""
+    assert RobosuiteEnvConfig(task="Lift").gym_kwargs["hard_reset"] is True
+
+    def cube_sizes(**kwargs) -> list[tuple[float, ...]]:
+        env = RobosuiteGraphEnv("Lift", render_mode=None, **kwargs)
+        try:
+            return [tuple(env.reset(seed=seed) and env.robosuite_env.cube.size) for seed in (0, 1, 0)]
+        finally:
+            env.close()
+
+    first, second, again = cube_sizes()
+    assert first != second and first == again
+    assert len(set(cube_sizes(hard_reset=False))) == 1
+
+
 def test_render_follows_hard_resets():
     """A hard reset replaces robosuite's model; the renderer must follow it, and seeds must still hold."""
     env = RobosuiteGraphEnv("Lift", visualization_width=32, visualization_height=32, hard_reset=True)

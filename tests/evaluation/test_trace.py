@@ -14,6 +14,7 @@ from lerobot_graphdiff.graph.features import ACTION
 from lerobot_graphdiff.graph.spec import get_task_spec
 from lerobot_graphdiff.policies.graph_processors import floor_stats_range
 from lerobot_graphdiff.scripts.graphdiff_trace import main, parse_seeds
+from lerobot_graphdiff.sim.make import OBJECT_DISTRIBUTIONS
 from lerobot_graphdiff.sim.progress import task_milestones
 
 
@@ -54,7 +55,7 @@ def test_a_trace_is_what_the_env_observed_before_each_action(lift_traces):
     assert trace.node_features.shape[:2] == (6, spec.num_nodes)
     assert trace.milestones == {m.name: None for m in task_milestones("Lift")} and not trace.success
     # Replaying the recorded commands open loop in a fresh env from the same seed reproduces every observation.
-    env = RobosuiteGraphEnv("Lift", render_mode=None)
+    env = RobosuiteGraphEnv("Lift", render_mode=None, **OBJECT_DISTRIBUTIONS["fixed"])
     observation, _ = env.reset(seed=3)
     for t in range(trace.num_steps):
         np.testing.assert_allclose(trace.node_positions[t], observation["graph.node_positions"], atol=1e-6)
