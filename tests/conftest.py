@@ -97,7 +97,7 @@ def _check_quick_job(stdout: str, out: Path, policy: str, bin_dir: Path, task: s
     import re
     import shlex
 
-    from lerobot_graphdiff.pipelines.main_job import COMMAND_MODULES
+    from lerobot_graphdiff.pipelines.stage_runner import COMMAND_MODULES
     from lerobot_graphdiff.sim.progress import task_milestones
 
     summary = stdout.split("== graphdiff-main summary ==")[-1]

@@ -140,7 +140,7 @@ class ClosedLoop:
 
         from lerobot_graphdiff.envs.configuration_robosuite import RobosuiteEnvConfig
         from lerobot_graphdiff.graph.spec import get_task_spec
-        from lerobot_graphdiff.pipelines.main_job import EVAL_POLICY_FIELDS
+        from lerobot_graphdiff.pipelines.eval_stage import EVAL_POLICY_FIELDS
         from lerobot_graphdiff.policies.loading import load_policy
 
         if objects not in OBJECT_DISTRIBUTIONS:

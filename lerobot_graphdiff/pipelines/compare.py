@@ -45,18 +45,18 @@ from pathlib import Path
 from lerobot_graphdiff.evaluation.latency import checkpoint_chunk_latency_ms
 from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
 from lerobot_graphdiff.pipelines.checkpoints import checkpoint_step
-from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir, reuse_or_build
-from lerobot_graphdiff.pipelines.main_job import (
+from lerobot_graphdiff.pipelines.data_stages import PreparedData, prepare_data
+from lerobot_graphdiff.pipelines.eval_stage import (
     EVAL_DISTRIBUTIONS,
     EVAL_POLICY_OVERRIDES,
     EVAL_SAMPLER,
-    POLICIES,
-    RESUMED_AT,
     EvalJob,
-    JobSize,
-    PreparedData,
     evaluate_side_by_side,
-    prepare_data,
+)
+from lerobot_graphdiff.pipelines.job_config import POLICIES, JobSize
+from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir, reuse_or_build
+from lerobot_graphdiff.pipelines.training_stage import (
+    RESUMED_AT,
     train_policy,
     train_stage,
     training_inputs,

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from lerobot_graphdiff.pipelines.compare import COMPARE_TASKS, format_table, run_comparison
-from lerobot_graphdiff.pipelines.main_job import DEFAULT_POLICY, FULL, POLICIES, QUICK
+from lerobot_graphdiff.pipelines.job_config import DEFAULT_POLICY, FULL, POLICIES, QUICK
 from lerobot_graphdiff.scripts.graphdiff_main import open_output_dir, resolve_config
 
 

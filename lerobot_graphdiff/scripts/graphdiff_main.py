@@ -15,6 +15,9 @@ from pathlib import Path
 
 from lerobot_graphdiff.graph.spec import TASKS
 from lerobot_graphdiff.pipelines import main_job
+from lerobot_graphdiff.pipelines.data_stages import DEMO_SEED
+from lerobot_graphdiff.pipelines.eval_stage import EVAL_WORKERS
+from lerobot_graphdiff.pipelines.job_config import DEFAULT_POLICY, FULL, POLICIES, QUICK, choose_config, config_seed
 from lerobot_graphdiff.pipelines.job_dirs import JobDirError, open_job_dir
 
 
@@ -28,8 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--policy",
-        choices=tuple(main_job.POLICIES),
-        default=main_job.DEFAULT_POLICY,
+        choices=tuple(POLICIES),
+        default=DEFAULT_POLICY,
         help="policy to train (default: %(default)s)",
     )
     parser.add_argument("--task", choices=TASKS, default="Lift", help="robosuite task (default: %(default)s)")
@@ -41,19 +44,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="lerobot-train JSON config (default: configs/<policy>_<task lower-case>.json)",
     )
     parser.add_argument("--train-steps", type=int, default=None, help="default: the config's steps")
-    parser.add_argument("--num-demos", type=int, default=None, help=main_job.FULL.demos_help())
+    parser.add_argument("--num-demos", type=int, default=None, help=FULL.demos_help())
     parser.add_argument(
         "--eval-episodes",
         type=int,
         default=None,
-        help=f"episodes per evaluation (default: {main_job.FULL.eval_episodes}; --quick: {main_job.QUICK.eval_episodes})",
+        help=f"episodes per evaluation (default: {FULL.eval_episodes}; --quick: {QUICK.eval_episodes})",
     )
     parser.add_argument(
         "--seed", type=int, default=1000, help="seed of the first evaluation episode (default: %(default)s)"
     )
     parser.add_argument("--train-seed", type=int, default=None, help="training seed (default: the config's seed)")
     parser.add_argument(
-        "--demo-seed", type=int, default=main_job.DEMO_SEED, help="seed of the scripted demos (default: %(default)s)"
+        "--demo-seed", type=int, default=DEMO_SEED, help="seed of the scripted demos (default: %(default)s)"
     )
     parser.add_argument(
         "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"
@@ -62,9 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def resolve_config(parser: argparse.ArgumentParser, config: Path | None, policy: str, task: str) -> Path:
-    """:func:`~lerobot_graphdiff.pipelines.main_job.choose_config`, a bad config exiting via ``parser``."""
+    """:func:`~lerobot_graphdiff.pipelines.job_config.choose_config`, a bad config exiting via ``parser``."""
     try:
-        return main_job.choose_config(config, policy, task)
+        return choose_config(config, policy, task)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
 
@@ -80,7 +83,7 @@ def open_output_dir(parser: argparse.ArgumentParser, path: Path, tool: str, forc
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    size = main_job.QUICK if args.quick else main_job.FULL
+    size = QUICK if args.quick else FULL
     num_demos = args.num_demos or size.demos_for(args.task)
     episodes = args.eval_episodes or size.eval_episodes
     config = resolve_config(parser, args.config, args.policy, args.task)
@@ -105,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     data, results = job.data, job.results
     print("\n== graphdiff-main summary ==")
     print(f"task                 {args.task} ({'quick smoke test' if args.quick else 'full run'})")
-    print(f"policy               {main_job.POLICIES[args.policy]} ({config})")
-    train_seed = args.train_seed if args.train_seed is not None else main_job.config_seed(config)
+    print(f"policy               {POLICIES[args.policy]} ({config})")
+    train_seed = args.train_seed if args.train_seed is not None else config_seed(config)
     how = "" if job.training == "trained" else f" ({job.training})"
     print(f"training             {steps} steps, seed {train_seed}{how}")
     gen = data.generation
@@ -128,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         reached = ", ".join(f"{milestone} {100 * rate:.0f} %" for milestone, rate in info["milestones"].items())
         print(f"milestones reached   {reached or 'none logged'} ({name} objects)")
     print(f"inference latency    {job.latency_ms:.1f} ms per action chunk (CPU, DDIM-10)")
-    eval_s, together = job.eval_seconds, ", side by side" if main_job.EVAL_WORKERS > 1 else ""
+    eval_s, together = job.eval_seconds, ", side by side" if EVAL_WORKERS > 1 else ""
     print(
         f"eval time            {eval_s:.0f} s for {episodes * len(results)} episodes{together} "
         f"({60 * episodes * len(results) / max(eval_s, 1e-9):.1f} episodes/min)"

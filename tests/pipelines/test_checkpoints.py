@@ -1,5 +1,5 @@
 """Finding, pruning and dropping the step folders of a lerobot-train output directory (built by hand here; the
-real train loop's folders are used in tests/pipelines/test_main_job.py)."""
+real train loop's folders are used in tests/pipelines/test_training_stage.py)."""
 
 from pathlib import Path
 

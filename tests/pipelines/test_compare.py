@@ -17,7 +17,7 @@ from lerobot_graphdiff.pipelines.compare import (
     training_clock,
     warmup_within,
 )
-from lerobot_graphdiff.pipelines.main_job import RESUMED_AT
+from lerobot_graphdiff.pipelines.training_stage import RESUMED_AT
 
 # Two metrics lines in lerobot-train 0.6.1's format (log_freq 500); the step field is rounded ("1K").
 LOG = (

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_graphdiff.pipelines import compare, main_job
+from lerobot_graphdiff.pipelines import compare, job_config, main_job
+from lerobot_graphdiff.pipelines.data_stages import DEMO_SEED
 from lerobot_graphdiff.scripts import graphdiff_compare, graphdiff_main
 
 
@@ -57,7 +58,7 @@ def captured_training(tmp_path, monkeypatch):
     configs.mkdir()
     for policy in ("graphddpm", "argg"):
         _config_of(configs, f"{policy}_lift.json", policy)
-    monkeypatch.setattr(main_job, "CONFIG_DIR", configs)
+    monkeypatch.setattr(job_config, "CONFIG_DIR", configs)
     monkeypatch.setattr(main_job, "prepare_data", lambda *args, **kwargs: None)
     calls = []
 
@@ -96,7 +97,7 @@ def test_a_full_job_trains_for_the_configs_steps_unless_told_otherwise(captured_
     _, run = captured_training
     assert run("--policy", "argg", quick=False)["steps"] == CONFIG_STEPS
     assert run("--policy", "argg", "--train-steps", "9", quick=False)["steps"] == 9
-    assert run("--policy", "argg")["steps"] == main_job.QUICK.train_steps
+    assert run("--policy", "argg")["steps"] == job_config.QUICK.train_steps
 
 
 def test_a_config_of_another_policy_type_is_refused(captured_training, tmp_path, capsys):
@@ -129,7 +130,7 @@ def test_a_job_generates_its_tasks_demo_count_unless_told(
     assert "default: 200; NutAssemblySquare: 800" in " ".join(capsys.readouterr().out.split())
 
 
-@pytest.mark.parametrize("options, seed", [([], main_job.DEMO_SEED), (["--demo-seed", "5"], 5)])
+@pytest.mark.parametrize("options, seed", [([], DEMO_SEED), (["--demo-seed", "5"], 5)])
 def test_the_demo_seed_reaches_the_demo_stage(tmp_path, monkeypatch, options, seed):
     seen = _stop_at_prepare_data(monkeypatch, main_job)
     with pytest.raises(_Stop):
