@@ -5,7 +5,7 @@ once without video frames and once rendering every episode (``lerobot-eval`` ren
 prints one JSON line per run. A policy that never succeeds (e.g. a 2-step checkpoint) gives the worst case:
 every episode runs the full ``episode_length``.
 
-    python benchmarks/bench_eval_env.py --policy-path CKPT/pretrained_model [--task Lift] [--episodes 6]
+    python benchmarks/bench_eval_env.py --policy-path CKPT/pretrained_model [--task T] [--episodes 6]
         [--batch-size 2] [--sync] [--episode-length N]
 """
 
@@ -25,13 +25,16 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--policy-path", required=True, help="a checkpoint's pretrained_model directory")
-    parser.add_argument("--task", default="Lift")
+    parser.add_argument("--task", default=None, help="default: the task the checkpoint was trained on")
     parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--batch-size", type=int, default=2, help="envs per vector env")
     parser.add_argument("--sync", action="store_true", help="SyncVectorEnv instead of async (forkserver) workers")
     parser.add_argument("--episode-length", type=int, default=None, help="default: the task's rollout horizon")
     parser.add_argument("--torch-threads", type=int, default=1)
     args = parser.parse_args()
+    if args.episodes < 1 or args.episodes % args.batch_size:
+        # lerobot's eval loop runs whole batches: any other count would time episodes it does not report
+        parser.error(f"--episodes ({args.episodes}) must be a positive multiple of --batch-size ({args.batch_size})")
 
     import torch
 
@@ -44,8 +47,12 @@ def main() -> None:
     import lerobot_graphdiff  # noqa: F401  (registers the env and policy types)
     from lerobot_graphdiff.envs.configuration_robosuite import RobosuiteEnvConfig
 
-    env_cfg = RobosuiteEnvConfig(task=args.task, episode_length=args.episode_length)
     policy_cfg = PreTrainedConfig.from_pretrained(args.policy_path)
+    trained_on = (getattr(policy_cfg, "graph_topology", None) or {}).get("task")
+    if args.task and trained_on and args.task != trained_on:
+        parser.error(f"--task {args.task}: {args.policy_path} was trained on {trained_on}")
+    task = args.task or trained_on or "Lift"
+    env_cfg = RobosuiteEnvConfig(task=task, episode_length=args.episode_length)
     policy_cfg.pretrained_path, policy_cfg.device = args.policy_path, "cpu"
     policy = make_policy(policy_cfg, env_cfg=env_cfg).eval()
     pre, post = make_pre_post_processors(
@@ -71,7 +78,7 @@ def main() -> None:
                 )
             seconds = time.perf_counter() - start
             result = {
-                "task": args.task,
+                "task": task,
                 "episode_length": env_cfg.episode_length,
                 "video": video,
                 "batch_size": args.batch_size,

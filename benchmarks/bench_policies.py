@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import itertools
 import json
 import os
 import time
@@ -44,7 +43,7 @@ from lerobot_graphdiff.graph.features import OBS_ENV_STATE, OBS_STATE
 from lerobot_graphdiff.policies.argg.configuration_argg import ARGGConfig
 from lerobot_graphdiff.policies.graph_config import GraphPolicyConfig
 from lerobot_graphdiff.policies.graphddpm.configuration_graphddpm import GraphDDPMConfig
-from lerobot_graphdiff.training.cached_dataset import cache_in_memory
+from lerobot_graphdiff.training.cached_dataset import CachedFrameDataset, cache_in_memory
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
@@ -106,6 +105,13 @@ def use_ddim(policy, steps: int) -> None:
     holder.num_inference_steps = steps
 
 
+def _fresh_batches(loader):
+    """The loader's batches without end, each epoch loaded again (``itertools.cycle`` would replay the first epoch's
+    batches from memory and leave loading out of the end-to-end figure)."""
+    while True:
+        yield from loader
+
+
 def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
     torch.manual_seed(0)
     policy = make_policy(config, ds_meta=meta)
@@ -118,7 +124,9 @@ def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=args.batch_size, shuffle=True, num_workers=args.num_workers, drop_last=True
     )
-    batches = itertools.cycle(loader)
+    if len(loader) == 0:
+        raise SystemExit(f"{meta.root}: {len(dataset)} frames make no batch of {args.batch_size}: use more episodes")
+    batches = _fresh_batches(loader)
     params = sum(p.numel() for p in policy.get_optim_params())
 
     def step(batch):
@@ -145,6 +153,10 @@ def bench(name: str, config, meta: LeRobotDatasetMetadata, args) -> Result:
     cache_start = time.perf_counter()
     cached = cache_in_memory(dataset)
     cache_s = time.perf_counter() - cache_start
+    if not isinstance(cached, CachedFrameDataset):
+        raise SystemExit(
+            f"{meta.root}: the dataset cannot be held in memory (cameras, or too large) as graphdiff-train does"
+        )
     start = time.perf_counter()
     for _ in range(args.steps):
         step(pre(cached.batch(torch.randint(0, len(dataset), (args.batch_size,)))))
