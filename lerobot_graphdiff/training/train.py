@@ -13,8 +13,9 @@ without the graph processors' floor, under which a node feature that hardly vari
 near-zero range (docs/results.md measured NaN commands from it). And, for exact resumes: LeRobot restores the
 random state of a checkpoint before it builds the data iterator, whose base seed then takes one draw from torch's
 global generator that the uninterrupted run took at step 0. The resumed run's diffusion noise and timesteps were
-one draw off (different losses from step 4 on). Here the first data iterator of a resumed run leaves the restored
-stream as it found it. And a run of several CPU processes (gloo) ends its processes once training is over and every
+one draw off (different losses from step 4 on); and accelerate's loader wrapper reset the sampler's resumed epoch to
+0, so a run resumed after its first epoch replayed the wrong shuffle. Here a resumed run goes on with the
+uninterrupted run's epoch and random stream (:func:`_keep_random_stream_on_resume`). And a run of several CPU processes (gloo) ends its processes once training is over and every
 process has passed the last barrier, without the teardown in which torch 2.11's gloo process group can deadlock
 (:func:`_exit_gloo_ranks_without_teardown`).
 """
@@ -40,19 +41,52 @@ def _cached_factory(make_train_eval_datasets):
     return make_cached
 
 
+def _episode_sampler(dataloader):
+    """The ``EpisodeAwareSampler`` behind an (accelerate-prepared) train loader, or None."""
+    from lerobot.datasets import EpisodeAwareSampler
+
+    batch_sampler = getattr(dataloader, "batch_sampler", None)
+    for candidate in (
+        getattr(dataloader, "sampler", None),
+        getattr(batch_sampler, "sampler", None),
+        getattr(getattr(batch_sampler, "batch_sampler", None), "sampler", None),
+    ):
+        if isinstance(candidate, EpisodeAwareSampler):
+            return candidate
+    return None
+
+
 def _keep_random_stream_on_resume(lerobot_train) -> None:
-    """After ``load_training_state`` (called on resume only), the next DataLoader iterator made restores torch's
-    CPU random state after drawing its base seed."""
+    """A resumed run (``load_training_state`` was called) goes on with the uninterrupted run's data order and random
+    stream. Two things in lerobot-train 0.6.1 break that past the first epoch:
+
+    - accelerate's loader wrapper calls ``set_epoch(self.iteration)`` on the sampler each time it starts a pass, and
+      its ``iteration`` counts from 0 in the new process: the sampler's resumed epoch E became 0, so the run replayed
+      epoch 0's shuffle from the saved offset (and every later epoch shifted by E). The wrapper now starts at E.
+    - The first iterator draws its base seed from torch's global generator. Mid-epoch, the uninterrupted run drew
+      nothing at that step, so the restored random state is put back after the draw; at an epoch boundary it drew
+      the same (its next pass started there), so the draw stands.
+    """
     import torch
 
-    load_training_state = lerobot_train.load_training_state
-    restored = {"pending": False}
+    load_training_state, cycle = lerobot_train.load_training_state, lerobot_train.cycle
+    restored = {"pending": False, "mid_epoch": True}
 
     @functools.wraps(load_training_state)
     def load_and_mark(*args, **kwargs):
         result = load_training_state(*args, **kwargs)
         restored["pending"] = True
         return result
+
+    @functools.wraps(cycle)
+    def cycle_from_resumed_epoch(dataloader):
+        sampler = _episode_sampler(dataloader) if restored["pending"] else None
+        if sampler is not None:
+            state = sampler.state_dict()
+            if hasattr(dataloader, "iteration"):
+                dataloader.iteration = state["epoch"]
+            restored["mid_epoch"] = state["start_index"] > 0
+        return cycle(dataloader)
 
     make_iterator = torch.utils.data.DataLoader.__iter__
 
@@ -61,12 +95,15 @@ def _keep_random_stream_on_resume(lerobot_train) -> None:
         if not restored["pending"]:
             return make_iterator(self)
         restored["pending"] = False
+        if not restored["mid_epoch"]:
+            return make_iterator(self)
         state = torch.get_rng_state()
         iterator = make_iterator(self)
         torch.set_rng_state(state)
         return iterator
 
     lerobot_train.load_training_state = load_and_mark
+    lerobot_train.cycle = cycle_from_resumed_epoch
     torch.utils.data.DataLoader.__iter__ = iterator_keeping_restored_state
 
 

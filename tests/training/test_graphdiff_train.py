@@ -85,34 +85,65 @@ def test_same_checkpoint_as_lerobot_train(lift_dataset, tmp_path, tiny_graphddpm
 RESUMED_POLICIES = {"graphddpm": [], "argg": ["--policy.use_amp=true", "--policy.loss_steps=2"]}
 
 
+def _stop_and_resume(out: Path, tmp_path: Path, step: int, final: int = 6) -> tuple[str, Path]:
+    """Run ``out`` as if it had stopped after its step-``step`` checkpoint (its step-``final`` checkpoint moved aside),
+    then resumed with ``--resume``: (the resumed run's log, the moved checkpoint)."""
+    checkpoints = out / "checkpoints"
+    uninterrupted = tmp_path / "uninterrupted"
+    (checkpoints / f"{final:06d}").rename(uninterrupted)
+    (checkpoints / "last").unlink()
+    (checkpoints / "last").symlink_to(f"{step:06d}")
+    train_config = checkpoints / f"{step:06d}" / "pretrained_model" / "train_config.json"
+    return _train("graphdiff-train", [f"--config_path={train_config}", "--resume=true"]), uninterrupted
+
+
+def _assert_resumed_as_uninterrupted(resumed_log: str, losses: list[float], step: int, uninterrupted: Path, out: Path):
+    """The resumed run logged the uninterrupted run's later steps and losses and ended with its weights and optimizer
+    state."""
+    steps = [int(x) for x in re.findall(r"step:(\d+) .*?loss:", resumed_log)]
+    assert steps == list(range(step + 1, len(losses) + 1)), resumed_log[-2000:]
+    assert _losses(resumed_log) == losses[step:]
+    final = out / "checkpoints" / f"{len(losses):06d}"
+    assert _assert_same_tensors(
+        uninterrupted / "pretrained_model/model.safetensors", final / "pretrained_model/model.safetensors"
+    )
+    _assert_same_tensors(
+        uninterrupted / "training_state/optimizer_state.safetensors",
+        final / "training_state/optimizer_state.safetensors",
+    )
+
+
 @pytest.mark.parametrize("policy", sorted(RESUMED_POLICIES))
 def test_a_resumed_run_equals_an_uninterrupted_one(lift_dataset, tmp_path, tiny_policy_flags, policy):
     """A 6-step run stopped after its step-3 checkpoint and resumed (--resume, the fused optimizer reloaded) ends
     with the uninterrupted run's weights, EMA weights, optimizer state and losses."""
     flags = [*tiny_policy_flags[policy], *RESUMED_POLICIES[policy], "--steps=6", "--save_freq=3"]
     out = tmp_path / "run"
-    log, losses = _run("graphdiff-train", lift_dataset, out, flags, 6, policy)
-    checkpoints = out / "checkpoints"
-    uninterrupted = tmp_path / "uninterrupted"
-    (checkpoints / "000006").rename(uninterrupted)  # as if the run had stopped after step 3
-    (checkpoints / "last").unlink()
-    (checkpoints / "last").symlink_to("000003")
-    train_config = checkpoints / "000003" / "pretrained_model" / "train_config.json"
-    assert '"type": "adamw_fused"' in train_config.read_text()
-    resumed_log = _train("graphdiff-train", [f"--config_path={train_config}", "--resume=true"])
-    steps = [int(x) for x in re.findall(r"step:(\d+) .*?loss:", resumed_log)]
-    assert steps == [4, 5, 6], resumed_log[-2000:]
-    assert _losses(resumed_log) == losses[3:]
-    tensors = _assert_same_tensors(
-        uninterrupted / "pretrained_model/model.safetensors", checkpoints / "000006/pretrained_model/model.safetensors"
-    )
-    assert tensors > 0
-    _assert_same_tensors(
-        uninterrupted / "training_state/optimizer_state.safetensors",
-        checkpoints / "000006/training_state/optimizer_state.safetensors",
-    )
-    weights = load_file(checkpoints / "000006/pretrained_model/model.safetensors")
+    _, losses = _run("graphdiff-train", lift_dataset, out, flags, 6, policy)
+    assert '"type": "adamw_fused"' in (out / "checkpoints/000003/pretrained_model/train_config.json").read_text()
+    resumed_log, uninterrupted = _stop_and_resume(out, tmp_path, 3)
+    _assert_resumed_as_uninterrupted(resumed_log, losses, 3, uninterrupted, out)
+    weights = load_file(out / "checkpoints/000006/pretrained_model/model.safetensors")
     assert any(key.startswith("ema_model.") for key in weights), "the EMA weights are part of the checkpoint"
+
+
+@pytest.mark.parametrize("step, position", [(3, "sample {half}"), (4, "sample 0")], ids=["mid_epoch", "epoch_start"])
+def test_a_run_resumed_past_its_first_epoch_equals_an_uninterrupted_one(
+    lift_dataset, tmp_path, tiny_graphddpm_flags, step, position
+):
+    """Epochs of two batches (one episode, half of its frames per batch): resumed mid-way through epoch 1 or at the
+    start of epoch 2, the run goes on with the uninterrupted run's shuffles and random stream."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(lift_dataset.repo_id, root=lift_dataset.root)
+    frames = int(meta.episodes[0]["length"])
+    half = -(-frames // 2)
+    flags = [*tiny_graphddpm_flags, "--dataset.episodes=[0]", "--policy.drop_n_last_frames=0", f"--batch_size={half}"]
+    out = tmp_path / "run"
+    _, losses = _run("graphdiff-train", lift_dataset, out, [*flags, "--steps=6", f"--save_freq={step}"], 6)
+    resumed_log, uninterrupted = _stop_and_resume(out, tmp_path, step)
+    assert f"Resuming data order at epoch {step // 2}, {position.format(half=half)}" in resumed_log
+    _assert_resumed_as_uninterrupted(resumed_log, losses, step, uninterrupted, out)
 
 
 def _processor_state(checkpoint: Path) -> dict[str, torch.Tensor]:
