@@ -53,7 +53,7 @@ from lerobot_graphdiff.pipelines.eval_stage import (
     EvalJob,
     evaluate_side_by_side,
 )
-from lerobot_graphdiff.pipelines.job_config import POLICIES, JobSize
+from lerobot_graphdiff.pipelines.job_config import POLICIES, JobSize, config_seed
 from lerobot_graphdiff.pipelines.job_dirs import fresh_stage_dir, reuse_or_build
 from lerobot_graphdiff.pipelines.training_stage import (
     RESUMED_AT,
@@ -91,7 +91,7 @@ class ComparisonRow:
     """One evaluated checkpoint of the comparison table."""
 
     policy: str
-    comparison: str  # "reference", "equal wall-clock", "equal steps" or "<N> steps (as many as fit)"
+    comparison: str  # "reference", "equal wall-clock", "equal steps", "<N> steps (as many as fit)" or "(more than M)"
     train_steps: int
     train_seconds: float
     success_pc: float
@@ -245,9 +245,8 @@ def run_comparison(
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
     logs = out / "logs"
-    train_config = json.loads(config.read_text())
     data = prepare_data(task, num_demos, out, num_stages=7)
-    diffusion_args = diffusion_policy_args(data, quick, seed=train_config["seed"])
+    diffusion_args = diffusion_policy_args(data, quick, seed=config_seed(config))
     diffusion_steps = steps if diffusion_steps is None else diffusion_steps
     graph_name = POLICIES[policy]
 
@@ -366,7 +365,11 @@ def run_comparison(
     )
 
     if diffusion_steps:
-        label = "equal steps" if diffusion_steps == steps else f"{diffusion_steps} steps (as many as fit)"
+        label = (
+            "equal steps"
+            if diffusion_steps == steps
+            else f"{diffusion_steps} steps ({'as many as fit' if diffusion_steps < steps else f'more than {steps}'})"
+        )
         log = training_log(out, "diffusion_equal_steps")
         print(f"[6/7] training diffusion for {diffusion_steps} steps (log: {log})", flush=True)
         timed_training(

@@ -162,7 +162,13 @@ def train_stage(
         print(f"  resuming at step {step}: an earlier run with the same inputs stopped there", flush=True)
         with open(log, "a") as log_file:
             log_file.write(f"\n{RESUMED_AT}{step}\n")
-        resume = [f"--config_path={last / 'pretrained_model' / 'train_config.json'}", "--resume=true"]
+        # The paths of this job, not those the checkpoint's config recorded (a job directory copied or moved).
+        resume = [
+            f"--config_path={last / 'pretrained_model' / 'train_config.json'}",
+            "--resume=true",
+            f"--output_dir={train_dir}",
+            f"--dataset.root={data.dataset_root}",
+        ]
         run_stage([*cli("graphdiff-train"), *resume], log, on_line=PruneWhenLastMoves(train_dir), append=True)
         how = f"resumed from step {step}"
     else:
@@ -182,5 +188,9 @@ def train_stage(
         )
         how = "trained"
     prune_older_checkpoints(train_dir)
+    last = last_checkpoint(train_dir)
+    if last is None or checkpoint_step(last) != steps:
+        found = "no checkpoint" if last is None else f"its last checkpoint at step {checkpoint_step(last)}"
+        raise RuntimeError(f"{train_dir}: a {steps}-step training ended with {found}; log {log}")
     finish_record(out, stage, inputs, {"checkpoint": str(final), "how": how})
     return final, how

@@ -55,8 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--diffusion-steps",
         type=int,
         default=None,
-        help="steps of the equal-steps diffusion run (default: --train-steps; fewer where that many do not fit, "
-        "0 for none); the equal-wall-clock run gets the steps that fit in the graph policy's steps' time, both timed "
+        help="steps of the equal-steps diffusion run (default: --train-steps; pass fewer where that many do not "
+        "fit in your time, 0 for none); the equal-wall-clock run gets the steps that fit in the graph policy's steps' time, both timed "
         "back to back",
     )
     parser.add_argument(

@@ -11,7 +11,7 @@ from lerobot_graphdiff.pipelines import training_stage
 from lerobot_graphdiff.pipelines.compare import training_clock
 from lerobot_graphdiff.pipelines.data_stages import PreparedData
 from lerobot_graphdiff.pipelines.job_config import default_config
-from lerobot_graphdiff.pipelines.job_dirs import open_job_dir, record_path
+from lerobot_graphdiff.pipelines.job_dirs import open_job_dir, record_path, recorded_progress
 from lerobot_graphdiff.pipelines.training_stage import RESUMED_AT, run_frequencies, train_stage
 
 
@@ -85,10 +85,19 @@ def test_every_checkpoint_and_the_last_step_end_a_log_window(steps, expected):
     assert save_freq % log_freq == 0 and steps % log_freq == 0
 
 
-@pytest.mark.parametrize("log_goes_on", [True, False])
-def test_a_stopped_training_whose_log_cannot_go_on_trains_from_scratch(tmp_path, monkeypatch, log_goes_on):
-    """``can_resume`` sees the log and the checkpoint it would resume from; where it says no, the run starts over
-    instead of resuming (graphdiff-compare: a log cut short before the checkpoint cannot be timed)."""
+def _write_checkpoint(checkpoints: Path, step: int) -> None:
+    """The folders lerobot-train leaves for a finished step-``step`` checkpoint, ``last`` pointing at it."""
+    folder = checkpoints / f"{step:06d}"
+    (folder / "pretrained_model").mkdir(parents=True)
+    (folder / "pretrained_model" / "train_config.json").write_text("{}")
+    (folder / "training_state").mkdir()
+    (checkpoints / "last").unlink(missing_ok=True)
+    (checkpoints / "last").symlink_to(folder.name)
+
+
+@pytest.fixture
+def stopped_at_step_3(tmp_path):
+    """A job whose 6-step training stopped after its step-3 checkpoint: (job dir, data, config)."""
     from lerobot_graphdiff.pipelines.job_dirs import start_record
 
     out = open_job_dir(tmp_path / "job", "graphdiff-main")
@@ -96,16 +105,26 @@ def test_a_stopped_training_whose_log_cannot_go_on_trains_from_scratch(tmp_path,
     demo_file.write_bytes(b"demos")
     data = PreparedData("Lift", demo_file, tmp_path / "dataset", "local/lift", [0, 1], None, None)
     config = default_config("graphddpm", "Lift")
-    inputs = training_stage.training_inputs(data, config, [], 6, 4)
+    _write_checkpoint(out / "train" / "checkpoints", 3)
+    start_record(out, "train", training_stage.training_inputs(data, config, [], 6, 4))
+    return out, data, config
+
+
+@pytest.mark.parametrize("log_goes_on", [True, False])
+def test_a_stopped_training_whose_log_cannot_go_on_trains_from_scratch(stopped_at_step_3, monkeypatch, log_goes_on):
+    """``can_resume`` sees the log and the checkpoint it would resume from; where it says no, the run starts over
+    instead of resuming (graphdiff-compare: a log cut short before the checkpoint cannot be timed). A resume writes
+    to this job's directories, not to those the checkpoint's config recorded (a job directory copied elsewhere)."""
+    out, data, config = stopped_at_step_3
     checkpoints = out / "train" / "checkpoints"
-    (checkpoints / "000003" / "pretrained_model").mkdir(parents=True)
-    (checkpoints / "000003" / "pretrained_model" / "train_config.json").write_text("{}")
-    (checkpoints / "000003" / "training_state").mkdir()
-    (checkpoints / "last").symlink_to("000003")
-    start_record(out, "train", inputs)
     calls, seen = [], []
-    monkeypatch.setattr(training_stage, "run_stage", lambda cmd, log, **kwargs: calls.append(("resume", cmd)))
-    monkeypatch.setattr(training_stage, "train_policy", lambda *args, **kwargs: calls.append(("fresh", kwargs)))
+
+    def run(kind: str, record):
+        calls.append((kind, record))
+        _write_checkpoint(checkpoints, 6)
+
+    monkeypatch.setattr(training_stage, "run_stage", lambda cmd, log, **kwargs: run("resume", cmd))
+    monkeypatch.setattr(training_stage, "train_policy", lambda *args, **kwargs: run("fresh", kwargs))
 
     def can_resume(log, checkpoint):
         seen.append((log, checkpoint.name))
@@ -115,6 +134,18 @@ def test_a_stopped_training_whose_log_cannot_go_on_trains_from_scratch(tmp_path,
     assert seen == [(out / "logs" / "train.log", "000003")]
     if log_goes_on:
         assert how == "resumed from step 3" and calls[0][0] == "resume" and "--resume=true" in calls[0][1]
+        assert {f"--output_dir={out / 'train'}", f"--dataset.root={data.dataset_root}"} <= set(calls[0][1])
     else:
         assert how == "trained" and [kind for kind, _ in calls] == ["fresh"]
         assert not (checkpoints / "000003").exists()  # the stale run is gone
+
+
+def test_a_training_that_ends_short_of_its_steps_is_not_recorded_finished(stopped_at_step_3, monkeypatch):
+    """A resumed run that left no step-6 checkpoint here (it wrote elsewhere, or stopped early) is an error, and the
+    stage stays "started": a rerun resumes instead of reusing an undertrained checkpoint."""
+    out, data, config = stopped_at_step_3
+    monkeypatch.setattr(training_stage, "run_stage", lambda cmd, log, **kwargs: None)
+    with pytest.raises(RuntimeError, match=r"a 6-step training ended with its last checkpoint at step 3"):
+        train_stage(data, out, config, steps=6, batch_size=4)
+    inputs = training_stage.training_inputs(data, config, [], 6, 4)
+    assert recorded_progress(out, "train", inputs) == "started"
