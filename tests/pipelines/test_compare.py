@@ -175,3 +175,32 @@ def test_quick_compare_prints_both_policies_at_equal_steps_and_wall_clock_and_a_
             row["train_steps"],
             row["train_seconds"],
         )
+
+
+def test_diffusion_trains_with_the_graph_runs_seed_also_from_a_config_without_one(tmp_path, monkeypatch):
+    """lerobot-train's default seed for both runs when ``--config`` names none (the graph run gets it from
+    lerobot-train itself)."""
+    from lerobot.configs.train import TrainPipelineConfig
+
+    from lerobot_graphdiff.pipelines import compare
+    from lerobot_graphdiff.pipelines.job_config import QUICK
+
+    config = tmp_path / "mine.json"
+    config.write_text(json.dumps({"policy": {"type": "argg"}, "steps": 4}))
+    seeds = []
+
+    class Stop(Exception):
+        pass
+
+    def diffusion_args(data, quick, seed):
+        seeds.append(seed)
+        raise Stop
+
+    monkeypatch.setattr(compare, "prepare_data", lambda *args, **kwargs: None)
+    monkeypatch.setattr(compare, "diffusion_policy_args", diffusion_args)
+    with pytest.raises(Stop):
+        compare.run_comparison(
+            tmp_path / "job", task="Lift", policy="argg", config=config, size=QUICK, quick=True, num_demos=2,
+            steps=4, episodes=2, seed=0,
+        )  # fmt: skip
+    assert seeds == [TrainPipelineConfig.seed]
