@@ -62,7 +62,8 @@ def _keep_random_stream_on_resume(lerobot_train) -> None:
 
     - accelerate's loader wrapper calls ``set_epoch(self.iteration)`` on the sampler each time it starts a pass, and
       its ``iteration`` counts from 0 in the new process: the sampler's resumed epoch E became 0, so the run replayed
-      epoch 0's shuffle from the saved offset (and every later epoch shifted by E). The wrapper now starts at E.
+      epoch 0's shuffle from the saved offset (and every later epoch shifted by E). The wrapper now starts at E
+      (upstream: huggingface/lerobot pull request 4692, open).
     - The first iterator draws its base seed from torch's global generator. Mid-epoch, the uninterrupted run drew
       nothing at that step, so the restored random state is put back after the draw; at an epoch boundary it drew
       the same (its next pass started there), so the draw stands.
