@@ -65,7 +65,13 @@ def nearest_equivalent(angle: float, reference: float, period: float) -> float:
 def fold_yaw_symmetry(mat: np.ndarray, order: int) -> np.ndarray:
     """(..., 3, 3) rotations of an object that looks the same after turning by 2*pi/order about its own z-axis ->
     the equivalent rotation R @ Rz(-k * 2*pi/order) whose yaw (angle of its x-axis in the world xy-plane) lies in
-    [-pi/order, pi/order). ``order`` 1 returns the rotation unchanged.
+    [-pi/order, pi/order) for an upright object. ``order`` 1 returns the rotation unchanged.
+
+    ``k`` comes from the raw rotation's yaw while the turn is about the object's own z-axis, so a tilted object
+    can land a few degrees outside that range, and near the fold boundary two equivalent rotations can fold
+    differently (about 0.6 % of random poses at 10 deg of tilt, 2.6 % at 20 deg, 14 % at 45 deg). Picking the
+    candidate of smallest |yaw| would be exact but changes the features (a conversion change): left as is, the
+    Lift cube stays near upright.
 
     The Lift cube's four yaws that differ by 90 deg are one physical state; its raw rotation makes the grasp's
     wrist turn (cube yaw relative to the gripper, modulo 90 deg) a sawtooth of the features, which the policy
