@@ -437,6 +437,21 @@ def test_default_resets_resample_object_sizes_as_the_demos():
     assert len(set(cube_sizes(hard_reset=False))) == 1
 
 
+def test_square_has_one_object_distribution():
+    """NutAssemblySquare's nut and pegs have fixed sizes: a hard reset re-samples nothing, so its two evaluation
+    distributions are the same episodes (README, docs/results.md: each Square pair of figures is one measurement)."""
+    envs = [RobosuiteGraphEnv("NutAssemblySquare", render_mode=None, hard_reset=hard) for hard in (True, False)]
+    try:
+        for seed in (1000, 1001):
+            hard, soft = (env.reset(seed=seed)[0] for env in envs)
+            for key in hard:
+                np.testing.assert_array_equal(hard[key], soft[key])
+        np.testing.assert_array_equal(envs[0].sim.model.geom_size, envs[1].sim.model.geom_size)
+    finally:
+        for env in envs:
+            env.close()
+
+
 def test_render_follows_hard_resets():
     """A hard reset replaces robosuite's model; the renderer must follow it, and seeds must still hold."""
     env = RobosuiteGraphEnv("Lift", visualization_width=32, visualization_height=32, hard_reset=True)
