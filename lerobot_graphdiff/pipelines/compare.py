@@ -91,7 +91,7 @@ class ComparisonRow:
     """One evaluated checkpoint of the comparison table."""
 
     policy: str
-    comparison: str  # "reference", "equal wall-clock", "equal steps", "<N> steps (as many as fit)" or "(more than M)"
+    comparison: str  # "reference", "equal wall-clock", "equal steps", "<N> steps (as many as fit / more than M)"
     train_steps: int
     train_seconds: float
     success_pc: float
@@ -365,11 +365,12 @@ def run_comparison(
     )
 
     if diffusion_steps:
-        label = (
-            "equal steps"
-            if diffusion_steps == steps
-            else f"{diffusion_steps} steps ({'as many as fit' if diffusion_steps < steps else f'more than {steps}'})"
-        )
+        if diffusion_steps == steps:
+            label = "equal steps"
+        elif diffusion_steps < steps:
+            label = f"{diffusion_steps} steps (as many as fit)"
+        else:
+            label = f"{diffusion_steps} steps (more than {steps})"
         log = training_log(out, "diffusion_equal_steps")
         print(f"[6/7] training diffusion for {diffusion_steps} steps (log: {log})", flush=True)
         timed_training(

@@ -56,8 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="steps of the equal-steps diffusion run (default: --train-steps; pass fewer where that many do not "
-        "fit in your time, 0 for none); the equal-wall-clock run gets the steps that fit in the graph policy's steps' time, both timed "
-        "back to back",
+        "fit in your time, 0 for none); the equal-wall-clock run gets the steps that fit in the graph policy's "
+        "steps' time, both timed back to back",
     )
     parser.add_argument(
         "--force", action="store_true", help="start over: empty the job's own --output-dir (made by this job) first"

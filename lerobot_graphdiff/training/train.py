@@ -15,9 +15,9 @@ random state of a checkpoint before it builds the data iterator, whose base seed
 global generator that the uninterrupted run took at step 0. The resumed run's diffusion noise and timesteps were
 one draw off (different losses from step 4 on); and accelerate's loader wrapper reset the sampler's resumed epoch to
 0, so a run resumed after its first epoch replayed the wrong shuffle. Here a resumed run goes on with the
-uninterrupted run's epoch and random stream (:func:`_keep_random_stream_on_resume`). And a run of several CPU processes (gloo) ends its processes once training is over and every
-process has passed the last barrier, without the teardown in which torch 2.11's gloo process group can deadlock
-(:func:`_exit_gloo_ranks_without_teardown`).
+uninterrupted run's epoch and random stream (:func:`_keep_random_stream_on_resume`). And a run of several CPU
+processes (gloo) ends its processes once training is over and every process has passed the last barrier, without
+the teardown in which torch 2.11's gloo process group can deadlock (:func:`_exit_gloo_ranks_without_teardown`).
 """
 
 from __future__ import annotations
